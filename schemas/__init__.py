@@ -1,0 +1,1 @@
+"""ScoutMap shared data model: messages, codec, keys, cell statistics, geometry."""

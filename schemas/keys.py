@@ -1,0 +1,133 @@
+"""Zenoh key expressions of DESIGN.md: the only module that builds or parses them."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+
+from schemas.limits import ID_PATTERN
+
+ROOT = "scoutmap"
+_ID = re.compile(ID_PATTERN)
+_SEG = r"([A-Za-z0-9_-]{1,64})"
+_INT = r"(-?[0-9]+)"
+
+
+class KeyExprError(ValueError):
+    """A key expression or id that does not follow DESIGN.md."""
+
+
+def check_id(value: str, what: str = "id") -> str:
+    if not isinstance(value, str) or not _ID.match(value):
+        raise KeyExprError(f"{what} {value!r} must match {ID_PATTERN}")
+    return value
+
+
+def _agent(mission: str, agent: str) -> str:
+    return f"{ROOT}/{check_id(mission, 'mission')}/agent/{check_id(agent, 'agent')}"
+
+
+def agent_token(mission: str, agent: str) -> str:
+    """Liveliness token of an agent (presence)."""
+    return _agent(mission, agent)
+
+
+def delta(mission: str, agent: str, tx: int, ty: int) -> str:
+    return f"{_agent(mission, agent)}/delta/{int(tx)}/{int(ty)}"
+
+
+def status(mission: str, agent: str) -> str:
+    return f"{_agent(mission, agent)}/status"
+
+
+def state(mission: str, agent: str, tx: int, ty: int) -> str:
+    return f"{_agent(mission, agent)}/state/{int(tx)}/{int(ty)}"
+
+
+def state_all(mission: str, agent: str) -> str:
+    """Selector for every tile state an agent holds."""
+    return f"{_agent(mission, agent)}/state/**"
+
+
+def proprio(mission: str, agent: str) -> str:
+    return f"{_agent(mission, agent)}/proprio"
+
+
+def fused_tile(mission: str, tx: int, ty: int) -> str:
+    return f"{ROOT}/{check_id(mission, 'mission')}/fused/tile/{int(tx)}/{int(ty)}"
+
+
+def fused_tiles_all(mission: str) -> str:
+    return f"{ROOT}/{check_id(mission, 'mission')}/fused/tile/**"
+
+
+def fused_applied(mission: str, agent: str) -> str:
+    return f"{ROOT}/{check_id(mission, 'mission')}/fused/applied/{check_id(agent, 'agent')}"
+
+
+def fused_updates(mission: str) -> str:
+    return f"{ROOT}/{check_id(mission, 'mission')}/fused/updates"
+
+
+# ---- wildcard subscriptions of the fusion server ---------------------------------------------------
+
+def all_deltas(mission: str = "*") -> str:
+    return f"{ROOT}/{mission}/agent/*/delta/*/*"
+
+
+def all_status(mission: str = "*") -> str:
+    return f"{ROOT}/{mission}/agent/*/status"
+
+
+def all_agent_tokens(mission: str = "*") -> str:
+    return f"{ROOT}/{mission}/agent/*"
+
+
+def all_fused_tiles(mission: str = "*") -> str:
+    return f"{ROOT}/{mission}/fused/tile/**"
+
+
+def all_fused_applied(mission: str = "*") -> str:
+    return f"{ROOT}/{mission}/fused/applied/*"
+
+
+# ---- parsing --------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ParsedKey:
+    """What a key names: ``kind`` is ``delta``, ``state``, ``status``, ``proprio``, ``token``,
+    ``fused_tile``, ``fused_applied`` or ``fused_updates``."""
+
+    kind: str
+    mission: str
+    agent: str | None = None
+    tile: tuple[int, int] | None = None
+
+
+_PATTERNS: list[tuple[str, re.Pattern[str]]] = [
+    ("delta", re.compile(rf"^{ROOT}/{_SEG}/agent/{_SEG}/delta/{_INT}/{_INT}$")),
+    ("state", re.compile(rf"^{ROOT}/{_SEG}/agent/{_SEG}/state/{_INT}/{_INT}$")),
+    ("status", re.compile(rf"^{ROOT}/{_SEG}/agent/{_SEG}/status$")),
+    ("proprio", re.compile(rf"^{ROOT}/{_SEG}/agent/{_SEG}/proprio$")),
+    ("token", re.compile(rf"^{ROOT}/{_SEG}/agent/{_SEG}$")),
+    ("fused_tile", re.compile(rf"^{ROOT}/{_SEG}/fused/tile/{_INT}/{_INT}$")),
+    ("fused_applied", re.compile(rf"^{ROOT}/{_SEG}/fused/applied/{_SEG}$")),
+    ("fused_updates", re.compile(rf"^{ROOT}/{_SEG}/fused/updates$")),
+]
+
+
+def parse(key: str) -> ParsedKey:
+    """Parse a concrete key expression; raises :class:`KeyExprError` for anything else."""
+    for kind, pattern in _PATTERNS:
+        m = pattern.match(str(key))
+        if not m:
+            continue
+        groups = m.groups()
+        if kind in ("delta", "state"):
+            return ParsedKey(kind, groups[0], groups[1], (int(groups[2]), int(groups[3])))
+        if kind in ("status", "proprio", "token", "fused_applied"):
+            return ParsedKey(kind, groups[0], groups[1])
+        if kind == "fused_tile":
+            return ParsedKey(kind, groups[0], None, (int(groups[1]), int(groups[2])))
+        return ParsedKey(kind, groups[0])
+    raise KeyExprError(f"not a ScoutMap key expression: {key!r}")
