@@ -1,0 +1,129 @@
+"""``sim-fleet demo``: the embedded default in one command.
+
+Starts the fusion server (with its embedded Zenoh router) as a child process, runs the scouts (one
+process each, publishing over Zenoh), prints the dashboard URL, and at the end compares the scouts'
+routes through ``paths/compare``: the paper's Table I, computed from the fused map.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+from rich.console import Console
+from rich.table import Table
+
+from sim_fleet.fleet import ScoutJob, run_fleet, write_summary
+from sim_fleet.report import print_run_table
+from sim_fleet.settings import SimSettings
+from sim_fleet.terrain import make_terrain
+
+DEMO_ROUTES = ("direct", "via-a", "via-b")
+
+
+def _start_server(settings: SimSettings, db: Path, log_path: Path) -> subprocess.Popen[bytes]:
+    cmd = [sys.executable, "-m", "fusion_server.cli", "--http", settings.http, "--db", str(db),
+           "--res", str(settings.res), "--gia-support", settings.gia_support]
+    for endpoint in settings.listen:
+        cmd += ["--listen", endpoint]
+    log = log_path.open("wb")
+    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+
+
+def _wait_healthy(base: str, proc: subprocess.Popen[bytes], timeout_s: float = 30.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"fusion server exited with code {proc.returncode}")
+        try:
+            if httpx.get(f"{base}/api/v1/health", timeout=1.0).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.2)
+    raise RuntimeError(f"fusion server not healthy at {base} after {timeout_s} s")
+
+
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+
+
+def compare_routes(base: str, mission: str, routes: dict[str, list[tuple[float, float]]],
+                   width_m: float = 0.5) -> dict[str, Any]:
+    """``POST paths/compare`` with the scouts' routes."""
+    body = {"paths": {name: [list(p) for p in pts] for name, pts in routes.items()}, "width": width_m}
+    resp = httpx.post(f"{base}/api/v1/missions/{mission}/paths/compare", json=body, timeout=30.0)
+    resp.raise_for_status()
+    return resp.json()
+
+
+def print_comparison(result: dict[str, Any], console: Console) -> None:
+    """The paper's Table I from the fused map: one column per route."""
+    ranked = result.get("ranked") or result.get("paths") or []
+    evaluations = {row["name"]: row for row in ranked} if isinstance(ranked, list) else ranked
+    table = Table(title="route comparison from the fused map (paper Table I)")
+    table.add_column("metric")
+    for name in evaluations:
+        table.add_column(name, justify="right")
+    rows = [("total slip events", "slip_events", "{:.0f}"), ("slip rate", "slip_rate", "{:.3f}"),
+            ("mean CoT", "cot_mean", "{:.2f}"), ("mean GIIM (rad)", "giim_mean", "{:.3f}"),
+            ("mean GIAM (m/s²)", "giam_mean", "{:.3f}"), ("min GIIM (rad)", "giim_min", "{:.3f}"),
+            ("coverage", "coverage", "{:.2f}"), ("length (m)", "length", "{:.1f}"), ("cost", "cost", "{:.1f}")]
+    for label, key, fmt in rows:
+        cells = []
+        for ev in evaluations.values():
+            value = ev.get(key)
+            cells.append("—" if value is None else fmt.format(value))
+        table.add_row(label, *cells)
+    console.print(table)
+
+
+def main(settings: SimSettings, keep_serving: bool = False) -> int:
+    console = Console()
+    out = Path("runs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
+    out.mkdir(parents=True, exist_ok=True)
+    base = f"http://{settings.http}"
+    terrain = make_terrain(settings.terrain)
+    terrain.export_truth(out)
+    scouts = max(1, settings.scouts if settings.scouts > 1 else len(DEMO_ROUTES))
+    route_names = list(settings.route) if settings.route != ["direct"] else list(DEMO_ROUTES)
+    server = _start_server(settings, out / "scoutmap.sqlite", out / "fusion-server.log")
+    try:
+        _wait_healthy(base, server)
+        console.print(f"[bold]dashboard:[/bold] {base}/   (API docs {base}/docs)   log {out}/fusion-server.log")
+        jobs = []
+        for i in range(scouts):
+            name = route_names[i % len(route_names)]
+            jobs.append(ScoutJob(
+                agent=f"scout-{i + 1}", robot=settings.robot, terrain=settings.terrain,
+                route=terrain.route(name), route_name=name, duration_s=settings.duration,
+                control_hz=settings.control_hz, speed_mps=settings.speed, gravity=settings.gravity,
+                seed=settings.seed + i, mission=settings.mission, res_m=settings.res,
+                gia_support=settings.gia_support, out_dir=str(out), publish=True,
+                connect=list(settings.listen), publish_period_s=settings.publish_period,
+                state_dir=str(out / "agent-state"),
+            ))
+        summaries = run_fleet(jobs)
+        write_summary(out, summaries, {"settings": settings.model_dump()})
+        print_run_table(summaries, console)
+        routes = {f"{j.agent} {j.route_name}": j.route for j in jobs}
+        print_comparison(compare_routes(base, settings.mission, routes), console)
+        if keep_serving:
+            console.print(f"serving {base}/ — Ctrl-C to stop")
+            while server.poll() is None:
+                time.sleep(1.0)
+    finally:
+        _stop(server)
+    return 0
+

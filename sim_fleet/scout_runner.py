@@ -1,0 +1,141 @@
+"""One simulated scout end to end, inside its own process: physics → frames → agent → (Zenoh).
+
+The agent side gets only ``ProprioFrames``; the ground truth goes to ``truth.npz`` for evaluation and
+never reaches the agent.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+from agent.config import AgentConfig
+from agent.kinematics import RobotModel
+from agent.pipeline import ScoutPipeline
+from sim_fleet.fleet import ScoutJob
+from sim_fleet.scout import SimScout
+from sim_fleet.terrain import make_terrain
+
+
+class ScoutRunner:
+    """Steps a :class:`SimScout` in batches and feeds its frames to the agent pipeline."""
+
+    def __init__(self, job: ScoutJob) -> None:
+        self.job = job
+        self.terrain = make_terrain(job.terrain, seed=job.seed, patches=job.patches)
+        route = job.route or self.terrain.route(job.route_name)
+        self.scout = SimScout(
+            robot=job.robot, terrain=self.terrain, route=route, speed_mps=job.speed_mps,
+            control_hz=job.control_hz, gravity=job.gravity, pose_noise=job.pose_noise, seed=job.seed,
+            mission=job.mission, agent=job.agent,
+        )
+        self.epoch = time.time_ns()
+        config = AgentConfig(mission=job.mission, agent=job.agent, epoch=self.epoch, res_m=job.res_m,
+                             gia_support=job.gia_support)
+        self.pipeline = ScoutPipeline(RobotModel.load(job.robot), config)
+        self.truth: list[Any] = []
+        self._recorder: Any = None
+        self._node: Any = None
+        self._wall0 = time.perf_counter()
+        self._sim_wall = 0.0
+
+    # ---- context ------------------------------------------------------------------------------
+
+    def __enter__(self) -> ScoutRunner:
+        if self.job.record_dir:
+            from agent.proprio_log import ProprioLogWriter
+
+            path = Path(self.job.record_dir) / f"{self.job.agent}.proprio"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._recorder = ProprioLogWriter(path)
+        if self.job.publish:
+            from sim_fleet.publishing import open_node
+
+            self._node = open_node(self.job, self.pipeline)
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        if self._recorder is not None:
+            self._recorder.close()
+        if self._node is not None:
+            self._node.close()
+
+    # ---- loop ---------------------------------------------------------------------------------
+
+    @property
+    def t(self) -> float:
+        return float(self.scout.t)
+
+    @property
+    def distance_m(self) -> float:
+        return float(self.scout.distance_m)
+
+    @property
+    def fallen(self) -> bool:
+        return bool(self.scout.fallen)
+
+    @property
+    def finished(self) -> bool:
+        return (
+            self.t >= self.job.duration_s
+            or self.fallen
+            or (self.job.stop_at_goal and bool(self.scout.reached_goal))
+        )
+
+    def step(self) -> None:
+        t0 = time.perf_counter()
+        frames, truth = self.scout.step_batch(self.job.batch_s)
+        self._sim_wall += time.perf_counter() - t0
+        self.pipeline.step(frames)
+        self.truth.append(truth)
+        if self._recorder is not None:
+            self._recorder.write(frames)
+        if self._node is not None:
+            self._node.poll(frames)
+
+    def finish(self) -> dict[str, Any]:
+        """Flush, save the outputs, and return the summary."""
+        if self._node is not None:
+            self._node.shutdown()
+        wall = time.perf_counter() - self._wall0
+        summary: dict[str, Any] = {
+            "agent": self.job.agent,
+            "robot": self.job.robot,
+            "terrain": self.job.terrain,
+            "route": self.job.route_name,
+            "epoch": self.epoch,
+            "sim_time_s": self.t,
+            "distance_m": self.distance_m,
+            "mean_speed_mps": self.distance_m / self.t if self.t > 0 else 0.0,
+            "fell": self.fallen,
+            "reached_goal": bool(self.scout.reached_goal),
+            "wall_s": wall,
+            "real_time_factor": self.t / wall if wall > 0 else 0.0,
+            "sim_real_time_factor": self.t / self._sim_wall if self._sim_wall > 0 else 0.0,
+            "counters": dict(getattr(self.pipeline, "counters", {})),
+        }
+        if self.job.out_dir:
+            self._save(Path(self.job.out_dir) / self.job.agent, summary)
+        return summary
+
+    def _save(self, out: Path, summary: dict[str, Any]) -> None:
+        out.mkdir(parents=True, exist_ok=True)
+        self.pipeline.grid.save(out / "grid.npz")
+        from sim_fleet.truth import save_truth
+
+        save_truth(out / "truth.npz", self.truth)
+        detections = getattr(self.pipeline, "slip_events", [])
+        (out / "detections.json").write_text(json.dumps([list(map(float, d)) for d in detections]))
+        (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_plain))
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    return str(value)
