@@ -56,7 +56,7 @@ class CellStats:
         total = np.bincount(cell_a, weights=value_a, minlength=size)
         mean = np.divide(total, n, out=np.zeros(size), where=n > 0)
         dev = value_a - mean[cell_a]
-        m2 = np.bincount(cell_a, weights=dev * dev, minlength=size)
+        m2 = np.bincount(cell_a, weights=dev * dev, minlength=size).astype(np.float64)
         vmin = np.full(size, np.inf)
         vmax = np.full(size, -np.inf)
         np.minimum.at(vmin, cell_a, value_a)
@@ -87,7 +87,8 @@ class CellStats:
         ma = self.mean[idx_a]
         d = other.mean - ma
         self.mean[idx_a] = np.where(n > 0, ma + d * (nb / safe_n), 0.0)
-        self.m2[idx_a] = self.m2[idx_a] + other.m2 + d * d * (na * nb / safe_n)
+        # na * (nb / n) in float: the int64 product na * nb overflows for counts near the u32 wire limit
+        self.m2[idx_a] = self.m2[idx_a] + other.m2 + d * d * (na * (nb / safe_n))
         self.n[idx_a] = n
         self.min[idx_a] = np.minimum(self.min[idx_a], other.min)
         self.max[idx_a] = np.maximum(self.max[idx_a], other.max)

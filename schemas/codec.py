@@ -1,4 +1,6 @@
-"""Stateless msgpack codec of the wire format (DESIGN.md): ``encode(model) -> bytes``, ``decode(bytes) -> model``.
+"""Stateless msgpack codec of the wire format (DESIGN.md).
+
+``encode(model) -> bytes``, ``decode(bytes) -> model``.
 
 Bulk arrays travel as raw little-endian bytes (msgpack ``bin``); small fixed vectors as lists. Every
 violation of the contract raises :class:`WireError` naming the field, so the fusion server can count
@@ -7,6 +9,7 @@ rejects by reason and keep them for inspection.
 
 from __future__ import annotations
 
+import math
 from typing import Any, TypeVar
 
 import msgpack
@@ -26,6 +29,7 @@ from schemas.messages import (
     TileDelta,
     TileState,
     _TileBase,
+    prevalidated_context,
 )
 
 __all__ = ["WireError", "decode", "decode_as", "encode"]
@@ -99,57 +103,170 @@ def _lists(value: Any) -> Any:
 
 
 def encode(msg: BaseModel) -> bytes:
-    """The msgpack bytes of a message model."""
+    """The msgpack bytes of a message model; WireError ``too_large`` above its kind's byte limit."""
     kind = getattr(type(msg), "KIND", None)
     if kind not in MESSAGE_TYPES:
         raise TypeError(f"not a wire message: {type(msg).__name__}")
     body = {"v": limits.SCHEMA_VERSION, "kind": kind, **_encode_body(msg)}
-    return msgpack.packb(body, use_bin_type=True)
+    data: bytes = msgpack.packb(body, use_bin_type=True)
+    if len(data) > _BYTE_LIMITS[kind]:  # never produce what every decoder must reject
+        raise WireError("too_large", f"{len(data)} bytes > {_BYTE_LIMITS[kind]} for {kind}")
+    return data
 
 
 # ---- decode ---------------------------------------------------------------------------------------
 
+_NP_DTYPES = {dtype: np.dtype(dtype) for cls in (StatsLayer, SlipLayer) for dtype in cls.DTYPES.values()}
+_PREVALIDATED = prevalidated_context()
+
+
 def _array(raw: Any, dtype: str, tail: tuple[int, ...], field: str) -> np.ndarray:
     if not isinstance(raw, bytes | bytearray):
         raise WireError("invalid", f"expected raw bytes (bin), got {type(raw).__name__}", field)
-    item = np.dtype(dtype).itemsize * int(np.prod(tail, dtype=np.int64))
+    np_dtype = _NP_DTYPES.get(dtype) or np.dtype(dtype)
+    item = np_dtype.itemsize * math.prod(tail)
     if len(raw) % item:
         raise WireError("invalid", f"{len(raw)} bytes is not a multiple of {item}", field)
-    return np.frombuffer(raw, dtype=dtype).reshape((-1, *tail))
+    array = np.frombuffer(raw, dtype=np_dtype)
+    return array.reshape((-1, *tail)) if tail else array
 
 
-def _decode_layer(raw: Any, cls: type[StatsLayer] | type[SlipLayer], field: str) -> Any:
+def _layer_arrays(raw: Any, cls: type[StatsLayer] | type[SlipLayer], field: str) -> dict[str, np.ndarray]:
     if not isinstance(raw, dict):
-        raise WireError("invalid", "a layer must be a map", field)
-    missing = [name for name in cls.DTYPES if name not in raw]
-    if missing:
-        raise WireError("invalid", f"missing {missing}", field)
-    extra = [name for name in raw if name not in cls.DTYPES]
-    if extra:
-        raise WireError("invalid", f"unknown fields {extra}", field)
-    arrays = {name: _array(raw[name], dtype, (), f"{field}.{name}") for name, dtype in cls.DTYPES.items()}
-    try:
-        return cls(**arrays)
-    except WireError as err:
-        raise WireError(err.reason, err.message, f"{field}.{err.field}") from None
+        raise WireError("invalid", f"a layer must be a map, got {type(raw).__name__}", field)
+    if len(raw) != len(cls.DTYPES) or any(name not in raw for name in cls.DTYPES):
+        missing = [name for name in cls.DTYPES if name not in raw]
+        extra = [name for name in raw if name not in cls.DTYPES]
+        raise WireError("invalid", f"missing fields {missing}, unknown fields {extra}", field)
+    return {name: _array(raw[name], dtype, (), f"{field}.{name}") for name, dtype in cls.DTYPES.items()}
+
+
+def _layer_class(name: Any) -> type[StatsLayer] | type[SlipLayer]:
+    if name == limits.SLIP_LAYER:
+        return SlipLayer
+    if name in limits.STATS_LAYERS:
+        return StatsLayer
+    raise WireError("invalid", f"unknown layer {name!r} (known: {limits.LAYERS})", "layers")
+
+
+def _checked_layers(layers: dict[Any, Any]) -> tuple[dict[str, StatsLayer], SlipLayer | None]:
+    """The general path: every layer through its own validator, so an error names its field."""
+    stats: dict[str, StatsLayer] = {}
+    slip = None
+    for name, raw in layers.items():
+        cls = _layer_class(name)
+        fields = _layer_arrays(raw, cls, f"layers.{name}")
+        try:
+            layer = cls(**fields)
+        except WireError as err:
+            raise WireError(err.reason, err.message, f"layers.{name}.{err.field}") from None
+        if isinstance(layer, SlipLayer):
+            slip = layer
+        else:
+            stats[name] = layer
+    return stats, slip
+
+
+_U2, _U4, _F8, _F4 = (np.dtype(d) for d in ("<u2", "<u4", "<f8", "<f4"))
+_STATS_VALIDATOR = StatsLayer.__pydantic_validator__
+_SLIP_VALIDATOR = SlipLayer.__pydantic_validator__
+# _fast_layers spells out StatsLayer's and SlipLayer's fields and dtypes (tests/schemas/test_codec.py
+# pins them): k <u2, n <u4, mean/m2 <f8, min/max <f4; slip: k <u2, footholds/events <u4.
+
+
+def _fast_layers(layers: dict[Any, Any]) -> tuple[dict[str, StatsLayer], SlipLayer | None] | None:
+    """The hot path of the fusion server: all layers of a well-formed tile, checked in batches.
+
+    Runs exactly StatsLayer's and SlipLayer's checks (dtype and 1-D by construction; equal lengths;
+    1..1024 cells; ``k`` strictly increasing and < 1024; finite floats; ``n >= 1``), but over the
+    concatenation of all layers, in a handful of numpy calls instead of ~8 per layer (numpy's ~0.5 µs
+    per call would otherwise be most of the fusion server's budget). Returns None at the first
+    anomaly, whatever it is: :func:`_checked_layers` then finds and names it.
+    """
+    ks: list[bytes] = []
+    ns: list[bytes] = []
+    f8: list[bytes] = []
+    f4: list[bytes] = []
+    stats: dict[str, StatsLayer] = {}
+    slip = None
+    across = 0  # layer boundaries of the k concatenation at which k does not increase
+    last_k = -1
+    frombuffer = np.frombuffer
+    for name, raw in layers.items():
+        if type(raw) is not dict:
+            return None
+        k_raw = raw.get("k")
+        if type(k_raw) is not bytes:
+            return None
+        size = len(k_raw) >> 1
+        if not 1 <= size <= limits.MAX_CELLS_PER_LAYER or len(k_raw) & 1:
+            return None
+        k = frombuffer(k_raw, _U2)
+        first, last = int(k[0]), int(k[-1])
+        if last >= limits.MAX_CELLS_PER_LAYER:
+            return None
+        across += first <= last_k
+        last_k = last
+        ks.append(k_raw)
+        if name == limits.SLIP_LAYER:
+            fh, ev = raw.get("footholds"), raw.get("events")
+            if (
+                len(raw) != 3 or type(fh) is not bytes or type(ev) is not bytes
+                or len(fh) != 4 * size or len(ev) != 4 * size
+            ):
+                return None
+            slip = _SLIP_VALIDATOR.validate_python(
+                {"k": k, "footholds": frombuffer(fh, _U4), "events": frombuffer(ev, _U4)},
+                context=_PREVALIDATED,
+            )
+        elif name in limits.STATS_LAYERS:
+            n, mean, m2 = raw.get("n"), raw.get("mean"), raw.get("m2")
+            vmin, vmax = raw.get("min"), raw.get("max")
+            if (
+                len(raw) != 6 or type(n) is not bytes or type(mean) is not bytes or type(m2) is not bytes
+                or type(vmin) is not bytes or type(vmax) is not bytes
+                or len(n) != 4 * size or len(mean) != 8 * size or len(m2) != 8 * size
+                or len(vmin) != 4 * size or len(vmax) != 4 * size
+            ):
+                return None
+            ns.append(n)
+            f8 += (mean, m2)
+            f4 += (vmin, vmax)
+            stats[name] = _STATS_VALIDATOR.validate_python(
+                {"k": k, "n": frombuffer(n, _U4), "mean": frombuffer(mean, _F8), "m2": frombuffer(m2, _F8),
+                 "min": frombuffer(vmin, _F4), "max": frombuffer(vmax, _F4)},
+                context=_PREVALIDATED,
+            )
+        else:
+            return None
+    if len(ks) > 1:
+        k_all = frombuffer(b"".join(ks), _U2)
+        if np.count_nonzero(k_all[1:] <= k_all[:-1]) != across:
+            return None
+    elif ks and size > 1 and np.count_nonzero(k[1:] <= k[:-1]):
+        return None
+    if ns:
+        values = frombuffer(b"".join(f8), _F8)
+        if np.count_nonzero(np.isfinite(values)) != values.shape[0]:
+            return None
+        values4 = frombuffer(b"".join(f4), _F4)
+        if np.count_nonzero(np.isfinite(values4)) != values4.shape[0]:
+            return None
+        counts = frombuffer(b"".join(ns), _U4)
+        if np.count_nonzero(counts) != counts.shape[0]:
+            return None
+    return stats, slip
 
 
 def _tile_fields(body: dict[str, Any]) -> dict[str, Any]:
     layers = body.pop("layers", {})
     if not isinstance(layers, dict):
-        raise WireError("invalid", "must be a map of layers", "layers")
-    stats: dict[str, StatsLayer] = {}
-    slip = None
-    for name, raw in layers.items():
-        if name == limits.SLIP_LAYER:
-            slip = _decode_layer(raw, SlipLayer, f"layers.{name}")
-        elif name in limits.STATS_LAYERS:
-            stats[name] = _decode_layer(raw, StatsLayer, f"layers.{name}")
-        else:
-            raise WireError("invalid", f"unknown layer {name!r} (known: {limits.LAYERS})", "layers")
-    if isinstance(body.get("tile"), list):
-        body["tile"] = tuple(body["tile"])
-    return {**body, "layers": stats, "slip": slip}
+        raise WireError("invalid", f"must be a map of layers, got {type(layers).__name__}", "layers")
+    if "slip" in body:  # the model's field; on the wire slip lives inside "layers"
+        raise WireError("invalid", "unknown field (slip travels inside layers)", "slip")
+    fast = _fast_layers(layers)
+    body["layers"], body["slip"] = fast if fast is not None else _checked_layers(layers)
+    return body
 
 
 def _frames_fields(body: dict[str, Any]) -> dict[str, Any]:
@@ -166,11 +283,27 @@ def _from_validation_error(err: ValidationError) -> WireError:
     return WireError(reason, first["msg"], field)
 
 
+def _as_bytes(data: Any) -> bytes:
+    if isinstance(data, bytes):
+        return data
+    if isinstance(data, bytearray | memoryview):
+        return bytes(data)
+    if isinstance(data, int | str):  # bytes(5) would be five zero bytes, bytes("x") a TypeError
+        raise WireError("undecodable", f"expected bytes, got {type(data).__name__}")
+    try:
+        return bytes(data)  # e.g. zenoh.ZBytes
+    except (TypeError, ValueError) as err:
+        raise WireError("undecodable", f"expected bytes, got {type(data).__name__} ({err})") from None
+
+
 def decode(data: bytes | bytearray | memoryview) -> Any:
-    """The message model of ``data``; raises :class:`WireError` for anything off-contract."""
-    raw_bytes = bytes(data)
+    """The message model of ``data``.
+
+    Raises :class:`WireError` for anything off-contract, and nothing else whatever the bytes.
+    """
+    raw_bytes = _as_bytes(data)
     if len(raw_bytes) > _MAX_ANY:
-        raise WireError("too_large", f"{len(raw_bytes)} bytes > {_MAX_ANY}")
+        raise WireError("too_large", f"{len(raw_bytes)} bytes > {_MAX_ANY}, the largest message of any kind")
     try:
         body = msgpack.unpackb(raw_bytes, raw=False, strict_map_key=True, use_list=True)
     except Exception as err:  # msgpack raises several unrelated types for bad input
@@ -178,24 +311,28 @@ def decode(data: bytes | bytearray | memoryview) -> Any:
     if not isinstance(body, dict):
         raise WireError("undecodable", f"top level is {type(body).__name__}, a map is required")
     version = body.pop("v", None)
-    if version != limits.SCHEMA_VERSION:
-        raise WireError("schema_version", f"v = {version!r}, this build reads v = {limits.SCHEMA_VERSION}", "v")
+    if type(version) is not int or version != limits.SCHEMA_VERSION:  # True == 1 in Python
+        raise WireError(
+            "schema_version", f"v = {version!r}, this build reads v = {limits.SCHEMA_VERSION}", "v"
+        )
     kind = body.pop("kind", None)
     cls = MESSAGE_TYPES.get(kind) if isinstance(kind, str) else None
     if cls is None:
         raise WireError("kind", f"unknown kind {kind!r} (known: {sorted(MESSAGE_TYPES)})", "kind")
     if len(raw_bytes) > _BYTE_LIMITS[kind]:
         raise WireError("too_large", f"{len(raw_bytes)} bytes > {_BYTE_LIMITS[kind]} for {kind}")
-    if cls in (TileDelta, TileState):
-        body = _tile_fields(body)
-    elif cls is ProprioFrames:
-        body = _frames_fields(body)
+    if any(not isinstance(key, str) for key in body):
+        raise WireError("invalid", f"non-string field names {[k for k in body if not isinstance(k, str)]}")
     try:
-        return cls(**body)
+        if cls is TileDelta or cls is TileState:
+            body = _tile_fields(body)
+        if cls is ProprioFrames:
+            body = _frames_fields(body)
+        return cls.model_validate(body)
     except ValidationError as err:
         raise _from_validation_error(err) from None
-    except TypeError as err:  # e.g. a field given as a non-string key
-        raise WireError("invalid", str(err)) from None
+    except (TypeError, ValueError, OverflowError, KeyError, IndexError) as err:  # a safety net: never crash
+        raise WireError("invalid", f"{type(err).__name__}: {err}") from None
 
 
 def decode_as(data: bytes | bytearray | memoryview, cls: type[M]) -> M:

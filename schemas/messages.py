@@ -10,17 +10,74 @@ float32); models treat them as read-only.
 
 from __future__ import annotations
 
+import math
 import re
-from typing import Any, ClassVar, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import (
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    InstanceOf,
+    Strict,
+    ValidationInfo,
+    model_validator,
+)
 
 from schemas import limits
 from schemas.cellstats import CellStats
 from schemas.errors import WireError
 
 _ID = re.compile(limits.ID_PATTERN)
+
+
+_INT_MIN = -(2**63)
+_INT_MAX = 2**64 - 1
+"""msgpack's integer range: anything outside could not be encoded."""
+
+
+def _wire_int(value: Any) -> int:
+    """An integer without coercion: ``int`` or numpy integer, never bool, str or float.
+
+    Lax pydantic would read ``"3"``, ``3.0`` or ``True`` as 3; on the wire that is a type error.
+    Raises ValueError (pydantic reports it as a ValidationError of the field).
+    """
+    if type(value) is not int:
+        if isinstance(value, bool | np.bool_) or not isinstance(value, int | np.integer):
+            raise ValueError(f"an integer is required, got {type(value).__name__}")
+        value = int(value)
+    if not _INT_MIN <= value <= _INT_MAX:
+        raise ValueError(f"{value} is outside the msgpack integer range")
+    return value
+
+
+WireInt = Annotated[int, BeforeValidator(_wire_int)]
+"""int or numpy integer; bool, str and float are rejected."""
+WireFloat = Annotated[float, Strict()]
+"""float, numpy float or int; bool and str are rejected (strict pydantic float)."""
+WireStr = Annotated[str, Strict()]
+"""str only; bytes are rejected."""
+
+_PREVALIDATED = object()
+"""Context marker of :func:`prevalidated_context`: the codec has already checked the layer arrays."""
+
+
+def prevalidated_context() -> dict[str, object]:
+    """Validation context under which StatsLayer/SlipLayer skip their array checks.
+
+    Only :mod:`schemas.codec` uses it, after checking all layers of a tile in a few batched numpy
+    calls (the per-layer checks cost several µs a layer, the fusion server's budget is ~20 µs a delta).
+    Tile messages hold their layers as ``InstanceOf`` fields, so pydantic does not re-run a layer's
+    validator when the tile is validated.
+    """
+    return {"schemas.prevalidated": _PREVALIDATED}
+
+
+def _is_prevalidated(info: ValidationInfo) -> bool:
+    ctx = info.context
+    return isinstance(ctx, dict) and ctx.get("schemas.prevalidated") is _PREVALIDATED
 
 
 class _Model(BaseModel):
@@ -30,7 +87,8 @@ class _Model(BaseModel):
 # ---- validation helpers ---------------------------------------------------------------------------
 
 def check_id(value: str, field: str) -> None:
-    if not _ID.match(value):
+    """Mission/agent id pattern (``fullmatch``: ``$`` alone would accept a trailing newline)."""
+    if not isinstance(value, str) or not _ID.fullmatch(value):
         raise WireError("invalid", f"{value!r} must match {limits.ID_PATTERN}", field)
 
 
@@ -40,9 +98,12 @@ def check_array(
     """Check an array's dtype and shape (``None`` = any length); return it."""
     if not isinstance(value, np.ndarray):
         raise WireError("invalid", f"expected a numpy array, got {type(value).__name__}", field)
-    if value.dtype != np.dtype(dtype):
-        raise WireError("invalid", f"dtype {value.dtype} where {np.dtype(dtype)} is required", field)
-    if value.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, value.shape)):
+    want_dtype = _DTYPES.get(dtype) or np.dtype(dtype)
+    if value.dtype != want_dtype:
+        raise WireError("invalid", f"dtype {value.dtype} where {want_dtype} is required", field)
+    if value.ndim != len(shape) or any(
+        s is not None and s != d for s, d in zip(shape, value.shape, strict=True)
+    ):
         want = "×".join("N" if s is None else str(s) for s in shape)
         raise WireError("invalid", f"shape {value.shape} where {want} is required", field)
     if finite and value.dtype.kind == "f" and value.size and not np.isfinite(value).all():
@@ -50,8 +111,11 @@ def check_array(
     return value
 
 
+_DTYPES = {name: np.dtype(name) for name in ("<u2", "<u4", "<f8", "<f4", "u1")}
+
+
 def check_finite(value: float, field: str) -> None:
-    if not np.isfinite(value):
+    if not math.isfinite(value):
         raise WireError("non_finite", f"{value} is not finite", field)
 
 
@@ -60,10 +124,22 @@ def _check_k(k: np.ndarray, field: str) -> None:
         raise WireError("limit", f"{k.shape[0]} cells > {limits.MAX_CELLS_PER_LAYER}", field)
     if k.shape[0] == 0:
         raise WireError("invalid", "a layer must touch at least one cell", field)
-    if int(k[-1]) >= limits.MAX_CELLS_PER_LAYER:
-        raise WireError("limit", f"index {int(k.max())} >= {limits.MAX_CELLS_PER_LAYER}", field)
     if k.shape[0] > 1 and not bool((k[1:] > k[:-1]).all()):
-        raise WireError("invalid", "k must be strictly increasing", field)
+        raise WireError("invalid", "k must be strictly increasing (no repeats)", field)
+    if int(k[-1]) >= limits.MAX_CELLS_PER_LAYER:
+        raise WireError("limit", f"index {int(k[-1])} >= {limits.MAX_CELLS_PER_LAYER}", field)
+
+
+def _check_tile_coords(tx: int, ty: int, field: str) -> None:
+    if abs(tx) > limits.MAX_TILE_COORD or abs(ty) > limits.MAX_TILE_COORD:
+        raise WireError("limit", f"tile {(tx, ty)} beyond ±{limits.MAX_TILE_COORD}", field)
+
+
+def _check_digest(digest: list[tuple[int, int, int]], field: str) -> None:
+    for tx, ty, seq in digest:
+        _check_tile_coords(tx, ty, field)
+        if seq < 1:
+            raise WireError("invalid", f"digest entry {(tx, ty, seq)}: seq starts at 1", field)
 
 
 # ---- tile payloads --------------------------------------------------------------------------------
@@ -83,7 +159,9 @@ class StatsLayer(_Model):
     }
 
     @model_validator(mode="after")
-    def _check(self) -> StatsLayer:
+    def _check(self, info: ValidationInfo) -> StatsLayer:
+        if _is_prevalidated(info):
+            return self
         for name, dtype in self.DTYPES.items():
             check_array(getattr(self, name), name, dtype, (None,))
         size = self.k.shape[0]
@@ -128,7 +206,9 @@ class SlipLayer(_Model):
     DTYPES: ClassVar[dict[str, str]] = {"k": "<u2", "footholds": "<u4", "events": "<u4"}
 
     @model_validator(mode="after")
-    def _check(self) -> SlipLayer:
+    def _check(self, info: ValidationInfo) -> SlipLayer:
+        if _is_prevalidated(info):
+            return self
         for name, dtype in self.DTYPES.items():
             check_array(getattr(self, name), name, dtype, (None,))
         size = self.k.shape[0]
@@ -142,26 +222,26 @@ class SlipLayer(_Model):
 class _TileBase(_Model):
     """Fields shared by TileDelta and TileState (DESIGN.md's wire format)."""
 
-    mission: str
-    agent: str
-    epoch: int = Field(ge=0)
-    tile: tuple[int, int]
-    res: float
-    T: int = 32
-    seq: int = Field(ge=0)
-    t: float
+    mission: WireStr
+    agent: WireStr
+    epoch: WireInt = Field(ge=0)
+    tile: tuple[WireInt, WireInt]
+    res: WireFloat
+    T: WireInt = 32
+    seq: WireInt = Field(ge=0)
+    t: WireFloat
     gia_support: Literal["stride", "stance"] = "stride"
-    layers: dict[str, StatsLayer] = Field(default_factory=dict)
-    slip: SlipLayer | None = None
+    layers: dict[WireStr, InstanceOf[StatsLayer]] = Field(default_factory=dict)
+    """Touched cells per CellStats layer (layers without touched cells omitted)."""
+    slip: InstanceOf[SlipLayer] | None = None
+    """Touched cells of the slip layer; on the wire it travels inside ``"layers"`` as ``"slip"``."""
 
     @model_validator(mode="after")
     def _check(self) -> _TileBase:
         check_id(self.mission, "mission")
         if self.agent != "fused":
             check_id(self.agent, "agent")
-        tx, ty = self.tile
-        if abs(tx) > limits.MAX_TILE_COORD or abs(ty) > limits.MAX_TILE_COORD:
-            raise WireError("limit", f"tile {self.tile} beyond ±{limits.MAX_TILE_COORD}", "tile")
+        _check_tile_coords(*self.tile, "tile")
         if self.T != 32:
             raise WireError("invalid", f"T = {self.T}, only 32 is supported", "T")
         check_finite(self.res, "res")
@@ -201,29 +281,32 @@ class TileState(_TileBase):
 # ---- agent status ---------------------------------------------------------------------------------
 
 class Pose(_Model):
-    p: tuple[float, float, float]
-    q: tuple[float, float, float, float]
+    p: tuple[WireFloat, WireFloat, WireFloat]
+    """Position (m), mission frame."""
+    q: tuple[WireFloat, WireFloat, WireFloat, WireFloat]
     """Quaternion (x, y, z, w), mission frame."""
 
 
 class Twist(_Model):
-    v: tuple[float, float, float]
-    w: tuple[float, float, float]
+    v: tuple[WireFloat, WireFloat, WireFloat]
+    """Linear velocity (m/s), mission frame."""
+    w: tuple[WireFloat, WireFloat, WireFloat]
+    """Angular velocity (rad/s)."""
 
 
 class AgentStatus(_Model):
     KIND: ClassVar[str] = "agent_status"
 
-    mission: str
-    agent: str
-    epoch: int = Field(ge=0)
-    t: float
-    robot: str
+    mission: WireStr
+    agent: WireStr
+    epoch: WireInt = Field(ge=0)
+    t: WireFloat
+    robot: WireStr
     pose: Pose
     twist: Twist
-    digest: list[tuple[int, int, int]] = Field(default_factory=list)
-    held: list[tuple[int, list[tuple[int, int, int]]]] = Field(default_factory=list)
-    counters: dict[str, int] = Field(default_factory=dict)
+    digest: list[tuple[WireInt, WireInt, WireInt]] = Field(default_factory=list)
+    held: list[tuple[WireInt, list[tuple[WireInt, WireInt, WireInt]]]] = Field(default_factory=list)
+    counters: dict[WireStr, WireInt] = Field(default_factory=dict)
 
     @model_validator(mode="after")
     def _check(self) -> AgentStatus:
@@ -234,10 +317,13 @@ class AgentStatus(_Model):
                           ("twist.w", self.twist.w)):
             if not all(np.isfinite(vec)):
                 raise WireError("non_finite", "NaN or inf values", name)
-        for tx, ty, seq in self.digest:
-            if abs(tx) > limits.MAX_TILE_COORD or abs(ty) > limits.MAX_TILE_COORD or seq < 1:
-                raise WireError("limit", f"digest entry {(tx, ty, seq)} out of range", "digest")
+        _check_digest(self.digest, "digest")
+        for i, (epoch, digest) in enumerate(self.held):
+            if epoch < 0:
+                raise WireError("invalid", f"epoch {epoch} < 0", f"held.{i}")
+            _check_digest(digest, f"held.{i}")
         return self
+
 
 
 # ---- proprioception -------------------------------------------------------------------------------
@@ -264,14 +350,14 @@ class ProprioFrames(_Model):
         "foot_v_des": ("<f8", (4, 3)),
     }
 
-    mission: str
-    agent: str
-    robot: str
-    n: int = Field(ge=1)
-    joints: list[str]
-    feet: list[str] = Field(default_factory=lambda: list(limits.FEET))
-    gravity: float
-    gait_period: float | None = None
+    mission: WireStr
+    agent: WireStr
+    robot: WireStr
+    n: WireInt = Field(ge=1)
+    joints: list[WireStr]
+    feet: list[WireStr] = Field(default_factory=lambda: list(limits.FEET))
+    gravity: WireFloat
+    gait_period: WireFloat | None = None
     t: np.ndarray
     q: np.ndarray
     qd: np.ndarray
@@ -291,7 +377,9 @@ class ProprioFrames(_Model):
         check_id(self.mission, "mission")
         check_id(self.agent, "agent")
         if len(self.joints) != limits.N_JOINTS:
-            raise WireError("invalid", f"{len(self.joints)} joint names, {limits.N_JOINTS} required", "joints")
+            raise WireError(
+                "invalid", f"{len(self.joints)} joint names, {limits.N_JOINTS} required", "joints"
+            )
         if len(self.feet) != len(limits.FEET):
             raise WireError("invalid", f"{len(self.feet)} feet, 4 required", "feet")
         check_finite(self.gravity, "gravity")
@@ -316,15 +404,30 @@ class AppliedList(_Model):
     """What the fusion server holds of one agent: ``[[epoch, tx, ty, seq], ...]``."""
 
     KIND: ClassVar[str] = "applied"
-    applied: list[tuple[int, int, int, int]] = Field(default_factory=list)
+    applied: list[tuple[WireInt, WireInt, WireInt, WireInt]] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _check(self) -> AppliedList:
+        for epoch, tx, ty, seq in self.applied:
+            _check_tile_coords(tx, ty, "applied")
+            if epoch < 0 or seq < 0:
+                entry = (epoch, tx, ty, seq)
+                raise WireError("invalid", f"entry {entry}: epoch and seq must be >= 0", "applied")
+        return self
 
 
 class FusedUpdates(_Model):
     """Notice after each merge batch: the map version and the tiles that changed."""
 
     KIND: ClassVar[str] = "fused_updates"
-    version: int = Field(ge=0)
-    tiles: list[tuple[int, int]] = Field(default_factory=list)
+    version: WireInt = Field(ge=0)
+    tiles: list[tuple[WireInt, WireInt]] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _check(self) -> FusedUpdates:
+        for tx, ty in self.tiles:
+            _check_tile_coords(tx, ty, "tiles")
+        return self
 
 
 Message = TileDelta | TileState | AgentStatus | ProprioFrames | AppliedList | FusedUpdates

@@ -43,7 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = sub.add_parser("bench", help="measure the simulated-scout acceptance figures")
     bench.add_argument("--quick", action="store_true", help="a short subset (minutes instead of tens)")
-    bench.add_argument("--only", action="append", help="run only these sections (flat, ramps, lunar, a1, fleet, accuracy)")
+    bench.add_argument("--only", action="append",
+                       help="run only these sections (flat, ramps, lunar, a1, fleet, accuracy)")
     bench.add_argument("--out", type=Path, default=Path("runs/bench"), help="where runs and bench.json go")
 
     demo = sub.add_parser("demo", help="fusion server + router + 3 scouts on lunar terrain, dashboard on :8000")

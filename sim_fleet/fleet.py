@@ -11,6 +11,7 @@ poses, contact points, slip labels), ``detections.json`` (slip events the agent 
 
 from __future__ import annotations
 
+import contextlib
 import json
 import multiprocessing as mp
 import queue
@@ -54,10 +55,8 @@ class ScoutJob:
 
 def _progress(progress_q: Any, agent: str, **fields: Any) -> None:
     if progress_q is not None:
-        try:
+        with contextlib.suppress(queue.Full):
             progress_q.put_nowait({"agent": agent, **fields})
-        except queue.Full:
-            pass
 
 
 def run_scout(job: ScoutJob, progress_q: Any = None) -> dict[str, Any]:
@@ -75,13 +74,14 @@ def run_scout(job: ScoutJob, progress_q: Any = None) -> dict[str, Any]:
     return summary
 
 
-def run_fleet(jobs: Sequence[ScoutJob], progress: bool = True) -> list[dict[str, Any]]:
-    """Run every job in its own spawned process; show one progress bar per scout; return summaries."""
+def run_fleet(jobs: Sequence[ScoutJob], progress: bool = True, workers: int | None = None) -> list[dict[str, Any]]:
+    """Run every job in its own spawned process (at most ``workers`` at once, default all); show one
+    progress bar per scout; return the summaries in job order."""
     ctx = mp.get_context("spawn")
     manager = ctx.Manager()
     progress_q = manager.Queue(maxsize=10_000)
     started = time.perf_counter()
-    with ctx.Pool(processes=len(jobs)) as pool:
+    with ctx.Pool(processes=workers or len(jobs), maxtasksperchild=1) as pool:
         pending = [pool.apply_async(run_scout, (job, progress_q)) for job in jobs]
         _watch(jobs, pending, progress_q, progress)
         summaries = [p.get() for p in pending]

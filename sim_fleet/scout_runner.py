@@ -6,6 +6,7 @@ never reaches the agent.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -35,10 +36,12 @@ class ScoutRunner:
             mission=job.mission, agent=job.agent,
         )
         self.epoch = time.time_ns()
-        config = AgentConfig(mission=job.mission, agent=job.agent, epoch=self.epoch, res_m=job.res_m,
-                             gia_support=job.gia_support)
+        config = AgentConfig(mission=job.mission, agent=job.agent, epoch=self.epoch, robot=job.robot,
+                             res_m=job.res_m, gia_support=job.gia_support)
         self.pipeline = ScoutPipeline(RobotModel.load(job.robot), config)
         self.truth: list[Any] = []
+        self.detections: list[tuple[float, int]] = []
+        """Slip onsets ``(t, foot)`` the agent detected (for evaluation against the truth)."""
         self._recorder: Any = None
         self._node: Any = None
         self._wall0 = time.perf_counter()
@@ -92,7 +95,11 @@ class ScoutRunner:
         t0 = time.perf_counter()
         frames, truth = self.scout.step_batch(self.job.batch_s)
         self._sim_wall += time.perf_counter() - t0
-        self.pipeline.step(frames)
+        # the node's queryable thread reads the grid: step under its lock
+        with self._node.lock if self._node is not None else contextlib.nullcontext():
+            report = self.pipeline.step(frames)
+        rows, feet = np.nonzero(report.slip.onset)
+        self.detections.extend((float(frames.t[r]), int(f)) for r, f in zip(rows, feet, strict=True))
         self.truth.append(truth)
         if self._recorder is not None:
             self._recorder.write(frames)
@@ -102,7 +109,9 @@ class ScoutRunner:
     def finish(self) -> dict[str, Any]:
         """Flush, save the outputs, and return the summary."""
         if self._node is not None:
-            self._node.shutdown()
+            self._node.shutdown()  # flushes the pipeline, publishes the rest, waits for the server
+        else:
+            self.pipeline.flush()
         wall = time.perf_counter() - self._wall0
         summary: dict[str, Any] = {
             "agent": self.job.agent,
@@ -118,7 +127,7 @@ class ScoutRunner:
             "wall_s": wall,
             "real_time_factor": self.t / wall if wall > 0 else 0.0,
             "sim_real_time_factor": self.t / self._sim_wall if self._sim_wall > 0 else 0.0,
-            "counters": dict(getattr(self.pipeline, "counters", {})),
+            "counters": self.pipeline.counters.as_dict(),
         }
         if self.job.out_dir:
             self._save(Path(self.job.out_dir) / self.job.agent, summary)
@@ -130,8 +139,7 @@ class ScoutRunner:
         from sim_fleet.truth import save_truth
 
         save_truth(out / "truth.npz", self.truth)
-        detections = getattr(self.pipeline, "slip_events", [])
-        (out / "detections.json").write_text(json.dumps([list(map(float, d)) for d in detections]))
+        (out / "detections.json").write_text(json.dumps(self.detections))
         (out / "summary.json").write_text(json.dumps(summary, indent=2, default=_plain))
 
 

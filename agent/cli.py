@@ -1,0 +1,191 @@
+"""``scout-agent``: one scout's estimators and publisher, fed by Zenoh proprio frames or a log file.
+
+``main()`` only parses arguments into :class:`~agent.settings.AgentSettings`; :func:`run` is the typed
+program (testable in-process). SIGINT/SIGTERM end the input loop after the current batch and start the
+graceful flush; a second signal cuts the flush short. Exit codes: 0 done (also when the flush timed
+out: what is missing is logged and kept on disk), 1 an input file or state dir that cannot be used,
+2 bad settings.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import queue
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from types import FrameType
+
+from agent.errors import AgentError, SettingsError
+from agent.settings import DEFAULT_CONNECT, AgentSettings, load_settings
+
+log = logging.getLogger("scout-agent")
+
+
+class StopFlag:
+    """Set by the first SIGINT/SIGTERM (stop the input), ``abort`` by the second (skip the flush wait)."""
+
+    def __init__(self) -> None:
+        self.stop = threading.Event()
+        self.abort = threading.Event()
+
+    def __call__(self, signum: int, frame: FrameType | None) -> None:
+        if self.stop.is_set():
+            self.abort.set()
+        self.stop.set()
+        log.info("signal %d: %s", signum, "aborting the flush" if self.abort.is_set() else "stopping")
+
+    def install(self) -> None:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, self)
+            signal.signal(signal.SIGTERM, self)
+
+
+def _replay(node: object, path: Path, settings: AgentSettings, stop: StopFlag) -> None:
+    from agent.node import AgentNode
+    from agent.proprio_log import LogStats, read_frames
+
+    assert isinstance(node, AgentNode)
+    stats = LogStats()
+    wall0: float | None = None
+    t0 = 0.0
+    for frames in read_frames(path, stats):
+        if stop.stop.is_set():
+            break
+        if settings.realtime:
+            if wall0 is None:
+                wall0, t0 = time.monotonic(), float(frames.t[0])
+            target = wall0 + (float(frames.t[-1]) - t0)
+            while not stop.stop.is_set() and (wait := target - time.monotonic()) > 0:
+                node.tick()
+                time.sleep(min(0.02, wait))
+            if stop.stop.is_set():
+                break
+        node.step(frames)
+    log.info("replayed %d batches of %s (rejected %s, %d trailing bytes)", stats.records, path,
+             stats.rejects or "none", stats.truncated_bytes)
+    for reason, count in stats.rejects.items():
+        node.counters[f"log_rejected_{reason}"] = count
+
+
+def _listen(node: object, settings: AgentSettings, stop: StopFlag) -> None:
+    from agent.node import AgentNode
+
+    assert isinstance(node, AgentNode)
+    inbox: queue.Queue[bytes] = queue.Queue(maxsize=settings.proprio_queue)
+    node.subscribe_proprio(inbox)
+    while not stop.stop.is_set():
+        try:
+            payload = inbox.get(timeout=0.05)
+        except queue.Empty:
+            node.tick()
+            continue
+        node.feed(payload)
+
+
+def run(settings: AgentSettings, stop: StopFlag | None = None) -> int:
+    """The scout process: pipeline → node → (replay | Zenoh input) → graceful flush → ``--out``."""
+    from agent.config import AgentConfig
+    from agent.kinematics import RobotModel
+    from agent.node import AgentNode
+    from agent.pipeline import ScoutPipeline
+
+    stop = stop or StopFlag()
+    replay = settings.replay_path
+    if replay is None and not settings.publish:
+        raise SettingsError("--proprio zenoh needs Zenoh: give --proprio FILE with --no-publish")
+    if replay is not None and not replay.is_file():
+        raise SettingsError(f"--proprio {replay}: no such file")
+    try:
+        robot = RobotModel.load(settings.robot)
+    except (FileNotFoundError, ValueError) as err:
+        raise SettingsError(f"--robot {settings.robot}: {err}") from None
+    config = AgentConfig(mission=settings.mission, agent=settings.agent, robot=settings.robot,
+                         res_m=settings.res_m, gia_support=settings.gia_support)
+    pipeline = ScoutPipeline(robot, config)
+    log.info("%s/%s epoch %d (%s) from %s", settings.mission, settings.agent, config.epoch, settings.robot,
+             replay or "zenoh")
+    with AgentNode(settings, pipeline) as node:
+        if replay is not None:
+            _replay(node, replay, settings, stop)
+        else:
+            _listen(node, settings, stop)
+        missing = node.shutdown(abort=stop.abort)
+        counters = node.status().counters
+    if settings.out is not None:
+        settings.out.mkdir(parents=True, exist_ok=True)
+        pipeline.grid.save(settings.out / "grid.npz")
+        log.info("local grid saved to %s", settings.out / "grid.npz")
+    log.info("done: frames=%d deltas=%d rejected=%d missing_on_server=%d", counters.get("frames", 0),
+             counters.get("deltas", 0), counters.get("proprio_rejected", 0), len(missing))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="scout-agent",
+        description="One scout: proprioceptive estimators, local grid, Zenoh publisher and state queryable. "
+                    "Every option can also be set as SCOUTMAP_<OPTION> or in the --config TOML file.",
+    )
+    p.add_argument("--config", type=Path, help="TOML file of settings (flat keys named like the options)")
+    p.add_argument("--mission", help="mission id")
+    p.add_argument("--agent", help="agent id")
+    p.add_argument("--robot", help="example-robot-data quadruped (default laikago)")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                   help=f"Zenoh router endpoint, repeatable (default {DEFAULT_CONNECT})")
+    p.add_argument("--proprio", metavar="zenoh|FILE",
+                   help="input: Zenoh proprio key (default) or a log to replay")
+    p.add_argument("--realtime", action="store_true", default=None, help="pace a replay by mission time")
+    p.add_argument("--state-dir", type=Path,
+                   help="keep each epoch's tile states here (heals after a restart)")
+    p.add_argument("--out", type=Path, help="save the local grid at exit as OUT/grid.npz")
+    p.add_argument("--publish-period", type=float, dest="publish_period_s", metavar="S",
+                   help="wall-clock delta period (default 0.5 s)")
+    p.add_argument("--status-period", type=float, dest="status_period_s", metavar="S", help="default 0.5 s")
+    p.add_argument("--flush-timeout", type=float, dest="flush_timeout_s", metavar="S",
+                   help="graceful shutdown: wait this long for the fusion server (default 10 s)")
+    p.add_argument("--no-publish", action="store_false", dest="publish", default=None,
+                   help="run offline (no Zenoh; needs --proprio FILE)")
+    p.add_argument("--res", type=float, dest="res_m", metavar="M", help="grid resolution (default 0.25 m)")
+    p.add_argument("--gia-support", choices=("stride", "stance"))
+    p.add_argument("--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    faults = p.add_argument_group("fault injection (tests only)")
+    faults.add_argument("--fault-drop", type=float, metavar="FRACTION")
+    faults.add_argument("--fault-duplicate", type=float, metavar="FRACTION")
+    faults.add_argument("--fault-reorder", type=float, metavar="FRACTION")
+    faults.add_argument("--fault-seed", type=int)
+    faults.add_argument("--fault-drop-after-t", type=float, dest="fault_drop_after_t_s", metavar="S",
+                        help="drop every delta whose mission time is at or past S")
+    faults.add_argument("--fault-drop-final", action="store_true", default=None,
+                        help="drop every delta of the shutdown batch")
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console entry point: parse, load settings, run; errors become a message and an exit code."""
+    args = vars(build_parser().parse_args(argv))
+    config = args.pop("config")
+    try:
+        settings = load_settings(config, **args)
+    except SettingsError as err:
+        print(f"scout-agent: {err}", file=sys.stderr)
+        return 2
+    logging.basicConfig(level=settings.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    stop = StopFlag()
+    stop.install()
+    try:
+        return run(settings, stop)
+    except SettingsError as err:
+        log.error("%s", err)
+        return 2
+    except AgentError as err:
+        log.error("%s", err)
+        return 1
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,100 @@
+"""Configuration of the agent's estimators and pipeline (plain pydantic; the CLI settings wrap it).
+
+Every threshold of the estimators lives here with its default and the reason for it, so a run can
+report exactly which values it used (the paper does not give its own; see notes/estimators.md).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from schemas.limits import DEFAULT_RES_M, ID_PATTERN
+
+
+class _Config(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class SlipConfig(_Config):
+    """Nisticò et al. slip detector (paper eq. 1-3), evaluated per stance foot in the base frame."""
+
+    mode: Literal["displacement", "paper"] = "displacement"
+    """``paper``: ΔP = ||x_des|| - ||x|| (eq. 2, one-sided; blind to slips that do not bring the foot
+    closer to the base origin). ``displacement``: ΔP = ||x_des - x|| (catches slips in any direction)."""
+    eps_p_m: float = Field(default=0.015, gt=0)
+    """Fixed position threshold ε_p (notes: 1-2 cm worked; the paper validated against > 2 cm)."""
+    eps_v_percentile: float = Field(default=95.0, gt=0, le=100)
+    """ε_v is this percentile of ΔV over the recent window of non-slip stance samples (all feet)."""
+    eps_v_window_s: float = Field(default=1.0, gt=0)
+    """Length of that window (mission time)."""
+    eps_v_update_s: float = Field(default=0.1, gt=0)
+    """ε_v is recomputed on this fixed mission-time grid (so results do not depend on batch sizes);
+    samples inside one update period use the threshold of the window that ended at its start."""
+    eps_v_min: float = Field(default=0.0, ge=0)
+    """Floor of ε_v, and its value while the window holds fewer than ``eps_v_min_samples`` samples."""
+    eps_v_min_samples: int = Field(default=20, ge=1)
+    h_mps: float = Field(default=0.05, gt=0)
+    """Regulariser h of eq. 1 (m/s): keeps ΔV finite along axes where the desired velocity is ~0."""
+    touchdown_blank_s: float = Field(default=0.02, ge=0)
+    """No detection in the first part of a stance: the impact transient is not slip (the MuJoCo ground
+    truth ignores the first ~20 ms of a stance too). Blanked samples also feed no elevation."""
+    rearm_after_slip: bool = True
+    """When a slip ends (β falls), re-anchor the desired stance position at the foot's new place, so
+    one slip is one event instead of a train of onsets while ΔV flickers around ε_v."""
+    omega_source: Literal["base_w", "imu_gyro"] = "base_w"
+    """Angular velocity used in the non-slip prediction -(v_B + ω_B × x_B)."""
+
+
+class CotConfig(_Config):
+    """Windowed cost of transport (eq. 4-5)."""
+
+    window: Literal["distance", "gait_cycle"] = "distance"
+    """Close a window after ``window_m`` of CoM travel, or after each gait period."""
+    window_m: float = Field(default=0.3, gt=0)
+    """CoM travel per window (notes: 0.2-0.5 m keeps CoT from exploding at low speed)."""
+    min_distance_m: float = Field(default=0.05, gt=0)
+    """A gait-cycle window with less travel is discarded (standing still has no CoT)."""
+    max_window_s: float = Field(default=30.0, gt=0)
+    """A window still open after this long (robot idle) is discarded and restarted."""
+
+
+class GiaConfig(_Config):
+    """GIA stability margins (eq. 6-8), sampled as body metrics."""
+
+    sample_hz: float = Field(default=20.0, gt=0)
+    """Fixed mission-time sampling rate (DESIGN.md: 20 Hz whatever the control rate)."""
+    acc_window_s: float = Field(default=0.05, gt=0)
+    """CoM acceleration = backward difference of the mission-frame CoM velocity over this span (a
+    finite difference over one control period amplifies noise 1/dt)."""
+    acc_source: Literal["com_fd", "imu"] = "com_fd"
+    """``com_fd``: a_com from the CoM velocity (state estimate + leg kinematics); ``imu``: a_GIA =
+    -world_R_base · imu_acc (the base's specific force; ignores the legs' own accelerations)."""
+    min_support: int = Field(default=3, ge=2)
+    """Samples with fewer support points are not mapped (a 2-point margin is never positive)."""
+    default_gait_period_s: float = Field(default=0.7, gt=0)
+    """``stride`` window when the frames carry no ``gait_period``."""
+
+
+class AgentConfig(_Config):
+    """What one scout's estimator pipeline needs: identity, grid, and the estimator parameters."""
+
+    mission: str = Field(default="mission", pattern=ID_PATTERN)
+    agent: str = Field(default="scout-1", pattern=ID_PATTERN)
+    epoch: int = Field(default_factory=time.time_ns, ge=0)
+    """Agent incarnation (DESIGN.md: time.time_ns() at start, never reused)."""
+    robot: str = "laikago"
+    res_m: float = Field(default=DEFAULT_RES_M, gt=0)
+    gia_support: Literal["stride", "stance"] = "stride"
+    slip: SlipConfig = Field(default_factory=SlipConfig)
+    cot: CotConfig = Field(default_factory=CotConfig)
+    gia: GiaConfig = Field(default_factory=GiaConfig)
+
+    @field_validator("robot")
+    @classmethod
+    def _robot_name(cls, value: str) -> str:
+        if not value or "/" in value or ".." in value:
+            raise ValueError(f"invalid robot name {value!r}")
+        return value

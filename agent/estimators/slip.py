@@ -1,0 +1,214 @@
+"""Foot-slip detection after Nisticò et al. (paper eq. 1-3), per stance foot, in the base frame.
+
+Per stance sample of a foot::
+
+    ΔV = sqrt(Σ_i ((xd_des_i - xd_i) / (|xd_des_i| + h))²)          i over x, y, z   (eq. 1)
+    ΔP = ||x_des|| - ||x||        (mode "paper", eq. 2, one-sided)
+    ΔP = ||x_des - x||            (mode "displacement")
+    β  = ΔV > ε_v  and  ΔP > ε_p                                                     (eq. 3)
+
+``x``, ``xd`` come from leg kinematics. The desired stance motion is the controller's ``foot_v_des``
+where the frames carry it (finite), else the non-slip prediction of a world-fixed foot,
+``xd_des = -(v_B + ω_B × x)``, with ``v_B`` the state estimate's base velocity in the base frame (not leg
+odometry of the same feet, which would be circular). ``x_des`` is ``foot_p_des`` where finite, else
+``xd_des`` integrated (trapezoid) from the touchdown, where ``x_des = x``.
+
+Choices beyond the paper (all in :class:`agent.config.SlipConfig`):
+
+- ε_v is a percentile of ΔV over the last ``eps_v_window_s`` of *non-slip*, non-blanked stance samples
+  of all feet (slip samples stay out, or a long slip would raise its own threshold). It is recomputed
+  on a fixed grid of mission time (``eps_v_update_s``), which keeps the detector causal, vectorised
+  within an update period, and independent of how frames are batched.
+- The first ``touchdown_blank_s`` of a stance is not tested (impact transient).
+- When β falls the desired position is re-anchored at the foot's new place (``rearm_after_slip``), so a
+  slip counts as one event; the foot is tested afresh from there.
+
+An *event* is a rising edge of β; the detector also reports touchdowns and liftoffs, and ``valid`` —
+the stance samples that are neither slipping nor blanked, which feed elevation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from agent.config import SlipConfig
+from agent.estimators.stability import cross3
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class SlipOutput:
+    """Per frame and foot, (N, 4) unless noted."""
+
+    beta: BoolArray  # slip flag β
+    onset: BoolArray  # rising edges of β (events)
+    touchdown: BoolArray  # first stance frame of a foothold
+    liftoff: BoolArray  # first swing frame after a stance
+    valid: BoolArray  # stance, not blanked, not slipping
+    dv: FloatArray  # ΔV (NaN in swing)
+    dp_m: FloatArray  # ΔP (NaN in swing)
+    eps_v: FloatArray  # (N,) threshold used at each frame
+
+
+def predicted_foot_velocity_base(
+    v_base_b_mps: FloatArray, w_base_b_rps: FloatArray, foot_p_base_m: FloatArray
+) -> FloatArray:
+    """Non-slip prediction ``-(v_B + ω_B × x)`` of the base-frame foot velocity, (N, 4, 3)."""
+    return -(v_base_b_mps[:, None, :] + cross3(w_base_b_rps[:, None, :], foot_p_base_m))
+
+
+class SlipDetector:
+    """Stateful detector: call :meth:`update` with consecutive batches of frames."""
+
+    def __init__(self, config: SlipConfig | None = None) -> None:
+        self.config = config or SlipConfig()
+        self._prev_contact = np.zeros(4, bool)
+        self._prev_beta = np.zeros(4, bool)
+        self._prev_t_s: float | None = None
+        self._prev_xd_des = np.zeros((4, 3))
+        self._prev_x_des = np.zeros((4, 3))
+        self._td_t_s = np.full(4, -math.inf)
+        self._win_t = np.empty(0)
+        self._win_dv = np.empty(0)
+        self._seg_id: int | None = None
+        self._seg_eps = self.config.eps_v_min
+
+    # ---- threshold --------------------------------------------------------------------------------
+
+    def _threshold(self, seg_id: int) -> float:
+        """ε_v of update period ``seg_id`` from the window that ends at its start (cached per period)."""
+        if seg_id == self._seg_id:
+            return self._seg_eps
+        cfg = self.config
+        t_start = seg_id * cfg.eps_v_update_s
+        keep = self._win_t >= t_start - cfg.eps_v_window_s
+        self._win_t, self._win_dv = self._win_t[keep], self._win_dv[keep]
+        if self._win_dv.size >= cfg.eps_v_min_samples:
+            eps = max(float(np.percentile(self._win_dv, cfg.eps_v_percentile)), cfg.eps_v_min)
+        else:
+            eps = cfg.eps_v_min
+        self._seg_id, self._seg_eps = seg_id, eps
+        return eps
+
+    # ---- main entry -------------------------------------------------------------------------------
+
+    def update(
+        self,
+        t_s: FloatArray,
+        contact: BoolArray,
+        foot_p_base_m: FloatArray,
+        foot_v_base_mps: FloatArray,
+        v_base_b_mps: FloatArray,
+        w_base_b_rps: FloatArray,
+        foot_p_des_m: FloatArray | None = None,
+        foot_v_des_mps: FloatArray | None = None,
+    ) -> SlipOutput:
+        """Detect slips in one batch.
+
+        Shapes: ``t_s`` (N,), ``contact`` (N, 4), feet (N, 4, 3), base velocities (N, 3), all base frame.
+        """
+        cfg = self.config
+        n = len(t_s)
+        contact = np.asarray(contact, bool)
+        x = foot_p_base_m
+        xd_des = predicted_foot_velocity_base(v_base_b_mps, w_base_b_rps, x)
+        if foot_v_des_mps is not None:
+            ok = np.isfinite(foot_v_des_mps).all(axis=2, keepdims=True)
+            xd_des = np.where(ok, foot_v_des_mps, xd_des)
+        err = (xd_des - foot_v_base_mps) / (np.abs(xd_des) + cfg.h_mps)
+        dv = np.sqrt(np.einsum("nfi,nfi->nf", err, err))
+
+        prev_contact = np.concatenate([self._prev_contact[None], contact[:-1]])
+        touchdown = contact & ~prev_contact
+        liftoff = ~contact & prev_contact
+        cont = contact & prev_contact
+        t_prev = np.empty(n)
+        t_prev[1:] = t_s[:-1]
+        t_prev[0] = t_s[0] if self._prev_t_s is None else self._prev_t_s
+        xd_prev = np.concatenate([self._prev_xd_des[None], xd_des[:-1]])
+        inc = 0.5 * (xd_prev + xd_des) * (t_s - t_prev)[:, None, None]
+        inc[~cont] = 0.0
+        csum = np.cumsum(inc, axis=0)
+
+        # Touchdown time of each sample's stance (for the blank), carried over from earlier batches.
+        ar = np.arange(n)[:, None]
+        td_idx = np.maximum.accumulate(np.where(touchdown, ar, -1), axis=0)
+        td_t = np.where(td_idx >= 0, t_s[np.maximum(td_idx, 0)], self._td_t_s[None, :])
+        testable = contact & (t_s[:, None] - td_t >= cfg.touchdown_blank_s)
+
+        anchors = touchdown.copy()
+        feet = np.arange(4)[None, :]
+
+        def desired_positions() -> FloatArray:
+            a_idx = np.maximum.accumulate(np.where(anchors, ar, -1), axis=0)
+            a0 = np.maximum(a_idx, 0)
+            base = np.where((a_idx >= 0)[..., None], x[a0, feet] - csum[a0, feet], self._prev_x_des[None])
+            return np.asarray(base + csum)
+
+        x_norm = np.sqrt(np.einsum("nfi,nfi->nf", x, x))
+
+        def delta_p(x_des: FloatArray) -> FloatArray:
+            if cfg.mode == "paper":
+                return np.sqrt(np.einsum("nfi,nfi->nf", x_des, x_des)) - x_norm
+            d = x_des - x
+            return np.sqrt(np.einsum("nfi,nfi->nf", d, d))
+
+        p_des_ok: BoolArray | None = None
+        if foot_p_des_m is not None:
+            p_des_ok = np.asarray(np.isfinite(foot_p_des_m).all(axis=2))
+
+        def positions() -> tuple[FloatArray, FloatArray]:
+            x_des = desired_positions()
+            if p_des_ok is not None and foot_p_des_m is not None:
+                x_des = np.where(p_des_ok[..., None], foot_p_des_m, x_des)
+            return x_des, delta_p(x_des)
+
+        x_des, dp = positions()
+        beta = np.zeros((n, 4), bool)
+        eps_frame = np.empty(n)
+        # The tiny bias keeps t = k·period on the k-th period despite rounding (0.3/0.1 = 2.999...).
+        seg_ids = np.floor(t_s / cfg.eps_v_update_s + 1e-9).astype(np.int64)
+        bounds = np.flatnonzero(np.diff(seg_ids)) + 1
+        starts = np.concatenate([[0], bounds])
+        ends = np.concatenate([bounds, [n]])
+        for s0, s1 in zip(starts.tolist(), ends.tolist(), strict=True):
+            eps = self._threshold(int(seg_ids[s0]))
+            eps_frame[s0:s1] = eps
+            while True:
+                seg_beta = testable[s0:s1] & (dv[s0:s1] > eps) & (dp[s0:s1] > cfg.eps_p_m)
+                beta[s0:s1] = seg_beta
+                if not cfg.rearm_after_slip:
+                    break
+                before = beta[s0 - 1] if s0 > 0 else self._prev_beta
+                prev_b = np.concatenate([before[None], seg_beta[:-1]])
+                falls = prev_b & ~seg_beta & cont[s0:s1] & ~anchors[s0:s1]
+                if not falls.any():
+                    break
+                # Earliest pending fall per foot; later falls of that foot may vanish once re-anchored.
+                first = np.argmax(falls, axis=0)
+                has = falls.any(axis=0)
+                anchors[s0 + first[has], np.flatnonzero(has)] = True
+                x_des, dp = positions()
+            ok = testable[s0:s1] & ~beta[s0:s1]
+            self._win_t = np.concatenate([self._win_t, np.broadcast_to(t_s[s0:s1, None], ok.shape)[ok]])
+            self._win_dv = np.concatenate([self._win_dv, dv[s0:s1][ok]])
+
+        prev_beta = np.concatenate([self._prev_beta[None], beta[:-1]])
+        onset = beta & ~prev_beta
+        valid = testable & ~beta
+        self._prev_contact = contact[-1].copy()
+        self._prev_beta = beta[-1].copy()
+        self._prev_t_s = float(t_s[-1])
+        self._prev_xd_des = xd_des[-1].copy()
+        self._prev_x_des = x_des[-1].copy()
+        self._td_t_s = td_t[-1].copy()
+        swing = ~contact
+        dv = np.where(swing, np.nan, dv)
+        dp = np.where(swing, np.nan, dp)
+        return SlipOutput(beta, onset, touchdown, liftoff, valid, dv, dp, eps_frame)

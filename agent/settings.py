@@ -1,0 +1,167 @@
+"""Settings of one ``scout-agent`` process: the only place the agent reads the environment.
+
+Precedence (highest first): command-line flags (passed in as keyword arguments), environment
+variables ``SCOUTMAP_<FIELD>`` (e.g. ``SCOUTMAP_STATE_DIR``, ``SCOUTMAP_FAULT_DROP``), the TOML file
+given with ``--config`` (flat keys named like the fields), the defaults below. List fields
+(``connect``) read from the environment as a JSON list or a comma-separated string.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+from pydantic import Field, ValidationError, field_validator
+from pydantic_settings import (
+    BaseSettings,
+    NoDecode,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+    TomlConfigSettingsSource,
+)
+
+from agent.errors import SettingsError
+from agent.faults import FaultConfig
+from schemas.limits import DEFAULT_RES_M, ID_PATTERN
+
+DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+
+
+class AgentSettings(BaseSettings):
+    """Everything a scout process needs to know (identity, Zenoh, input, storage, faults)."""
+
+    model_config = SettingsConfigDict(env_prefix="SCOUTMAP_", extra="forbid", frozen=True)
+
+    # ---- identity and map ---------------------------------------------------------------------
+    mission: str = Field(default="mission", pattern=ID_PATTERN)
+    agent: str = Field(default="scout-1", pattern=ID_PATTERN)
+    robot: str = "laikago"
+    res_m: float = Field(default=DEFAULT_RES_M, gt=0)
+    """Grid resolution (m); must equal the mission's (the fusion server rejects other values)."""
+    gia_support: Literal["stride", "stance"] = "stride"
+
+    # ---- Zenoh --------------------------------------------------------------------------------
+    connect: Annotated[list[str], NoDecode] = Field(default_factory=lambda: [DEFAULT_CONNECT])
+    """Router endpoints this client connects to (repeatable ``--connect``)."""
+    publish: bool = True
+    """False (``--no-publish``): run offline, no Zenoh session at all."""
+    publish_period_s: float = Field(default=0.5, gt=0)
+    """Wall-clock period of the delta batches (one TileDelta per dirty tile each period)."""
+    status_period_s: float = Field(default=0.5, gt=0)
+    """Wall-clock period of AgentStatus (2 Hz)."""
+    flush_timeout_s: float = Field(default=10.0, ge=0)
+    """Graceful shutdown: how long to wait for the fusion server to hold every tile's newest seq."""
+    applied_query_timeout_s: float = Field(default=1.0, gt=0)
+    """Timeout of one ``fused/applied/<agent>`` query during the flush."""
+
+    # ---- input and output ---------------------------------------------------------------------
+    proprio: str = "zenoh"
+    """``zenoh``: subscribe to ``.../proprio``; anything else: the path of a proprio log to replay."""
+    realtime: bool = False
+    """Replay a log paced by its mission time instead of as fast as possible."""
+    proprio_queue: int = Field(default=64, ge=1)
+    """Bounded queue between the Zenoh proprio callback and the main thread (batches; full = dropped)."""
+    state_dir: Path | None = None
+    """Per-epoch tile states on disk (``<state_dir>/<mission>/<agent>/<epoch>/``); None: live epoch only."""
+    out: Path | None = None
+    """Save the local grid at exit as ``<out>/grid.npz`` (LocalGrid.save)."""
+    log_level: Literal["DEBUG", "INFO", "WARNING", "ERROR"] = "INFO"
+
+    # ---- fault injection (tests only) ---------------------------------------------------------
+    fault_drop: float = Field(default=0.0, ge=0, le=1)
+    fault_duplicate: float = Field(default=0.0, ge=0, le=1)
+    fault_reorder: float = Field(default=0.0, ge=0, le=1)
+    fault_seed: int = 0
+    fault_drop_after_t_s: float | None = None
+    """Drop every delta whose mission time is at or past this (s)."""
+    fault_drop_final: bool = False
+    """Drop every delta of the shutdown batch (the last delta of each tile dirty at SIGTERM)."""
+
+    @field_validator("connect", mode="before")
+    @classmethod
+    def _split_connect(cls, value: Any) -> Any:
+        if isinstance(value, str):
+            text = value.strip()
+            if text.startswith("["):
+                import json
+
+                try:
+                    return json.loads(text)
+                except ValueError as err:
+                    raise ValueError(f"connect: not a JSON list ({err})") from None
+            return [part.strip() for part in text.split(",") if part.strip()]
+        return value
+
+    @field_validator("connect")
+    @classmethod
+    def _check_connect(cls, value: list[str]) -> list[str]:
+        for endpoint in value:
+            if "/" not in endpoint:
+                raise ValueError(f"endpoint {endpoint!r} must look like tcp/HOST:PORT")
+        return value
+
+    @field_validator("robot")
+    @classmethod
+    def _robot_name(cls, value: str) -> str:
+        if not value or "/" in value or ".." in value:
+            raise ValueError(f"invalid robot name {value!r}")
+        return value
+
+    @field_validator("fault_drop_after_t_s")
+    @classmethod
+    def _finite(cls, value: float | None) -> float | None:
+        if value is not None and not math.isfinite(value):
+            raise ValueError("must be finite")
+        return value
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        """Flags, then environment, then the TOML file (when a subclass names one); no .env files."""
+        return init_settings, env_settings, TomlConfigSettingsSource(settings_cls)
+
+    def fault_config(self) -> FaultConfig:
+        return FaultConfig(
+            drop=self.fault_drop, duplicate=self.fault_duplicate, reorder=self.fault_reorder,
+            seed=self.fault_seed, drop_after_t_s=self.fault_drop_after_t_s, drop_final=self.fault_drop_final,
+        )
+
+    @property
+    def replay_path(self) -> Path | None:
+        """The log file to replay, or None for ``--proprio zenoh``."""
+        return None if self.proprio == "zenoh" else Path(self.proprio)
+
+
+def load_settings(config_file: Path | None = None, **overrides: Any) -> AgentSettings:
+    """Settings from flags (``overrides``, None values ignored), environment and an optional TOML file.
+
+    Raises :class:`SettingsError` naming the bad field (never a raw pydantic traceback at the CLI).
+    """
+    cls: type[AgentSettings] = AgentSettings
+    if config_file is not None:
+        path = Path(config_file)
+        if not path.is_file():
+            raise SettingsError(f"--config {path}: no such file")
+        config = {**AgentSettings.model_config, "toml_file": path}
+        cls = type("AgentSettingsFromFile", (AgentSettings,), {"model_config": config})
+    try:
+        settings = cls(**{k: v for k, v in overrides.items() if v is not None})
+    except ValidationError as err:
+        first = err.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "settings"
+        raise SettingsError(f"{where}: {first['msg']}") from None
+    except ValueError as err:  # e.g. a TOML file that does not parse
+        raise SettingsError(f"settings: {err}") from None
+    if type(settings) is not AgentSettings:  # hand out the plain class (pickles, compares, prints)
+        settings = AgentSettings.model_construct(**settings.model_dump())
+    return settings
+
+
+__all__ = ["DEFAULT_CONNECT", "AgentSettings", "load_settings"]

@@ -1,0 +1,83 @@
+"""The FastAPI app: wiring only (routers, error handlers, lifespan, static dashboard).
+
+``create_app(settings, service)``: with no ``service`` it builds a
+:class:`~fusion_server.service.FusionService` from ``settings`` (which opens nothing yet) and the lifespan
+starts it (store, ingest, Zenoh session) and stops it at shutdown; a ``service`` passed in (tests, ``sim-fleet demo``) is used as is and its
+owner starts and stops it. Handlers find everything on ``app.state``: ``settings``, ``service``,
+``registry``, ``live`` (the WebSocket fan-out), ``http_errors``, ``prior_cache``.
+
+The dashboard (``web/`` at the repository top, beside this package) is served at ``/`` when
+``web/index.html`` exists; otherwise ``/`` redirects to the API docs.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+
+from fastapi import FastAPI
+from fastapi.responses import RedirectResponse
+from fastapi.staticfiles import StaticFiles
+
+from fusion_server import http_errors
+from fusion_server.routers import agents, live, meta, missions, paths
+from fusion_server.service import FusionService
+from fusion_server.settings import FusionSettings
+
+WEB_DIR = Path(__file__).resolve().parent.parent / "web"
+"""The dashboard's static files (another package folder of the repository, see DESIGN.md)."""
+
+
+def create_app(settings: FusionSettings | None = None, service: FusionService | None = None,
+               web_dir: Path | None = WEB_DIR) -> FastAPI:
+    """The fusion server's ASGI app (see the module docstring)."""
+    owned = service is None
+    if service is None:
+        settings = settings or FusionSettings()
+        service = FusionService(settings)  # builds its registry; opens nothing until start()
+    else:
+        settings = settings or service.settings
+    svc = service
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        if owned:
+            svc.start()
+        registry = app.state.registry
+        registry.add_listener(app.state.live.on_event)
+        try:
+            yield
+        finally:
+            registry.remove_listener(app.state.live.on_event)
+            if owned:
+                svc.stop()
+
+    app = FastAPI(
+        title="ScoutMap fusion server",
+        summary="Fused proprioceptive terrain maps of a team of quadruped scouts",
+        version="1",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    app.state.service = service
+    app.state.registry = service.registry
+    app.state.live = live.LiveHub()
+    app.state.prior_cache = {}
+    app.state.started_monotonic = time.monotonic()
+    http_errors.install(app)
+    for module in (meta, missions, paths, agents, live):
+        app.include_router(module.router)
+    _mount_web(app, web_dir)
+    return app
+
+
+def _mount_web(app: FastAPI, web_dir: Path | None) -> None:
+    if web_dir is not None and (web_dir / "index.html").is_file():
+        app.mount("/", StaticFiles(directory=web_dir, html=True), name="web")
+        return
+
+    @app.get("/", include_in_schema=False)
+    def _root() -> RedirectResponse:
+        return RedirectResponse("/docs")

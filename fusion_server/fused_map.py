@@ -1,0 +1,493 @@
+"""One mission's fused map: per-contribution tiles ``C`` with their last applied ``seq``, and the fused
+tiles that are the CellStats merge of every contribution (DESIGN.md "Fusion protocol").
+
+A contribution is keyed by ``(agent, epoch, tx, ty)``. Deltas merge into ``C`` strictly in ``seq``
+order (``seq == last+1``); older seqs are duplicates, newer ones are gaps that the caller heals with a
+state query. A ``TileState`` (the cumulative merge of deltas ``1..seq``) replaces ``C`` when it is newer.
+
+The hot path is :meth:`MissionMap.merge_columns`: many deltas at once, given as concatenated columns
+(:class:`DeltaColumns`). Every delta accepted in a batch is grouped by ``(contribution, k)`` with one
+sort and ``reduceat``s (the parallel CellStats merge, exact and order-free), and each touched
+contribution and fused tile then takes one vectorised ``merge_at`` per layer, whatever the number of
+deltas — which is what lets the server keep up with tens of thousands of deltas per second.
+
+Not thread-safe on its own: the :class:`~fusion_server.registry.Registry` lock guards every call.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections import deque
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from schemas.cellstats import CellStats
+from schemas.geometry import CELLS_PER_TILE, TILE_CELLS
+from schemas.limits import SLIP_LAYER, STATS_LAYERS
+from schemas.messages import AgentStatus, Pose, TileDelta, TileState, Twist, _TileBase
+from schemas.tile import TileData
+
+TileKey = tuple[int, int]
+ContribKey = tuple[str, int, int, int]
+"""``(agent, epoch, tx, ty)``."""
+STATS_FIELDS = ("n", "mean", "m2", "min", "max")
+SLIP_FIELDS = ("footholds", "events")
+IntArray = npt.NDArray[np.int64]
+
+
+class ApplyResult(enum.Enum):
+    APPLIED = "applied"
+    DUPLICATE = "duplicate"
+    GAP = "gap"
+
+
+# ---- columns: the batch form of many deltas ------------------------------------------------------
+
+@dataclass
+class LayerColumns:
+    """One layer's touched cells of many deltas, concatenated; ``owner[j]`` is the delta of element j.
+
+    ``values`` holds ``n, mean, m2, min, max`` (int64 / float64) for CellStats layers and
+    ``footholds, events`` (int64) for the slip layer.
+    """
+
+    k: IntArray
+    owner: IntArray
+    values: dict[str, np.ndarray]
+
+
+@dataclass
+class DeltaColumns:
+    """Header fields of N deltas of one mission (lists, index = delta) and their layers as columns."""
+
+    agent: list[str] = field(default_factory=list)
+    epoch: list[int] = field(default_factory=list)
+    tile: list[TileKey] = field(default_factory=list)
+    seq: list[int] = field(default_factory=list)
+    t: list[float] = field(default_factory=list)
+    layers: dict[str, LayerColumns] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.seq)
+
+
+def columns_of(messages: Iterable[_TileBase]) -> DeltaColumns:
+    """Columns of already-validated delta models (the single-message and test path)."""
+    cols = DeltaColumns()
+    parts: dict[str, dict[str, list[np.ndarray]]] = {}
+    for i, msg in enumerate(messages):
+        cols.agent.append(msg.agent)
+        cols.epoch.append(int(msg.epoch))
+        cols.tile.append((int(msg.tile[0]), int(msg.tile[1])))
+        cols.seq.append(int(msg.seq))
+        cols.t.append(float(msg.t))
+        layers: list[tuple[str, object, tuple[str, ...]]] = [
+            (name, layer, STATS_FIELDS) for name, layer in msg.layers.items()]
+        if msg.slip is not None:
+            layers.append((SLIP_LAYER, msg.slip, SLIP_FIELDS))
+        for name, layer, names in layers:
+            acc = parts.setdefault(name, {"k": [], "owner": [], **{f: [] for f in names}})
+            k = getattr(layer, "k")
+            acc["k"].append(k)
+            acc["owner"].append(np.full(k.shape[0], i, np.int64))
+            for f in names:
+                acc[f].append(getattr(layer, f))
+    for name, acc in parts.items():
+        names = SLIP_FIELDS if name == SLIP_LAYER else STATS_FIELDS
+        cols.layers[name] = LayerColumns(
+            k=np.concatenate(acc["k"]).astype(np.int64),
+            owner=np.concatenate(acc["owner"]),
+            values={f: _as_internal(f, np.concatenate(acc[f])) for f in names},
+        )
+    return cols
+
+
+def _as_internal(name: str, values: np.ndarray) -> np.ndarray:
+    """Wire dtypes (u4 counts, f4 extremes) to the CellStats dtypes (int64, float64)."""
+    return values.astype(np.int64 if name in ("n", "footholds", "events") else np.float64)
+
+
+def _group(g: IntArray) -> tuple[IntArray, IntArray, IntArray | None]:
+    """Sort order of ``g``, the start of every run of equal values, and the run index per sorted
+    element (``None`` when every value is unique, the common case)."""
+    order = np.argsort(g, kind="stable")
+    gs = g[order]
+    flag = np.empty(gs.shape[0], dtype=bool)
+    flag[:1] = True
+    np.not_equal(gs[1:], gs[:-1], out=flag[1:])
+    starts = np.flatnonzero(flag)
+    if starts.shape[0] == gs.shape[0]:
+        return order, starts, None
+    return order, starts, np.cumsum(flag) - 1
+
+
+def _reduce_stats(v: dict[str, np.ndarray], starts: IntArray, run: IntArray | None) -> dict[str, np.ndarray]:
+    """Merge runs of CellStats entries (already sorted): parallel update in closed form."""
+    if run is None:
+        return v
+    n_s = v["n"]
+    n = np.add.reduceat(n_s, starts)
+    mean = np.add.reduceat(n_s * v["mean"], starts) / n
+    dev = v["mean"] - mean[run]
+    m2 = np.add.reduceat(v["m2"] + n_s * dev * dev, starts)
+    return {"n": n, "mean": mean, "m2": m2,
+            "min": np.minimum.reduceat(v["min"], starts), "max": np.maximum.reduceat(v["max"], starts)}
+
+
+# ---- agents -------------------------------------------------------------------------------------
+
+@dataclass
+class AgentInfo:
+    """What the server knows about one agent of a mission (REST ``/agents``, dashboard)."""
+
+    agent: str
+    mission: str
+    epoch: int = 0
+    robot: str | None = None
+    pose: Pose | None = None
+    twist: Twist | None = None
+    t: float | None = None
+    """Mission time (s) of the newest status."""
+    last_seen: float = 0.0
+    """Wall time (``time.time()``) of the newest message from this agent."""
+    online: bool = False
+    trail: deque[tuple[float, float, float]] = field(default_factory=lambda: deque(maxlen=2000))
+    """``(t, x, y)``: mission time (s) and position (m), decimated."""
+    applied: int = 0
+    duplicated: int = 0
+    resynced: int = 0
+    gaps: int = 0
+    epochs: set[int] = field(default_factory=set)
+    counters: dict[str, int] = field(default_factory=dict)
+
+    def observe_status(self, status: AgentStatus, now: float, min_dist_m: float, min_dt_s: float) -> None:
+        """Take a status: pose, epoch, decimated trail (a point every ``min_dist_m`` or ``min_dt_s``)."""
+        self.epoch = int(status.epoch)
+        self.epochs.add(self.epoch)
+        self.robot = status.robot
+        self.pose = status.pose
+        self.twist = status.twist
+        self.t = float(status.t)
+        self.last_seen = now
+        self.counters = dict(status.counters)
+        x, y = float(status.pose.p[0]), float(status.pose.p[1])
+        if self.trail:
+            t0, x0, y0 = self.trail[-1]
+            if math.hypot(x - x0, y - y0) < min_dist_m and abs(self.t - t0) < min_dt_s:
+                return
+        self.trail.append((self.t, x, y))
+
+
+# ---- contributions and the mission map -----------------------------------------------------------
+
+@dataclass
+class Contribution:
+    """``C`` of one ``(agent, epoch, tile)``: the merge of its deltas ``1..seq``."""
+
+    data: TileData
+    seq: int = 0
+    t: float = 0.0
+    """Mission time (s) of the newest observation in ``data``."""
+
+
+@dataclass
+class ContributionSnapshot:
+    """A copy of one contribution, taken under the lock for the store."""
+
+    agent: str
+    epoch: int
+    tx: int
+    ty: int
+    seq: int
+    t: float
+    data: TileData
+
+
+class MissionMap:
+    """The fused map of one mission (see the module docstring)."""
+
+    def __init__(self, mission: str, res_m: float, gia_support: str, trail_len: int = 2000) -> None:
+        self.mission = mission
+        self.res_m = float(res_m)
+        self.gia_support = gia_support
+        self.version = 0
+        self.agents: dict[str, AgentInfo] = {}
+        self._trail_len = trail_len
+        self._contrib: dict[ContribKey, Contribution] = {}
+        self._by_tile: dict[TileKey, list[ContribKey]] = {}
+        self._fused: dict[TileKey, TileData] = {}
+        self._tile_version: dict[TileKey, int] = {}
+        self._changed: set[TileKey] = set()
+        self._dirty: set[ContribKey] = set()
+
+    # ---- agents -------------------------------------------------------------------------------
+
+    def agent(self, name: str) -> AgentInfo:
+        """The AgentInfo of ``name``, created on first use."""
+        info = self.agents.get(name)
+        if info is None:
+            info = self.agents[name] = AgentInfo(name, self.mission, trail=deque(maxlen=self._trail_len))
+        return info
+
+    # ---- writes (batch level: the ingest calls these, then finish_batch) ----------------------
+
+    def merge_columns(self, cols: DeltaColumns) -> list[ApplyResult]:
+        """Apply deltas in order (seq rules per contribution); merge every accepted one. The caller
+        calls :meth:`finish_batch` afterwards."""
+        results: list[ApplyResult] = []
+        slot_of = np.full(len(cols), -1, np.int64)
+        slots: list[ContribKey] = []
+        slot_index: dict[ContribKey, int] = {}
+        for i in range(len(cols)):
+            tx, ty = cols.tile[i]
+            key = (cols.agent[i], cols.epoch[i], tx, ty)
+            contrib = self._contrib.get(key)
+            last = contrib.seq if contrib is not None else 0
+            seq = cols.seq[i]
+            info = self.agent(key[0])
+            if seq <= last:
+                results.append(ApplyResult.DUPLICATE)
+                info.duplicated += 1
+                continue
+            if seq > last + 1:
+                results.append(ApplyResult.GAP)
+                info.gaps += 1
+                continue
+            if contrib is None:
+                contrib = self._new_contribution(key)
+            contrib.seq = seq
+            contrib.t = max(contrib.t, cols.t[i])
+            info.applied += 1
+            info.epochs.add(key[1])
+            slot = slot_index.get(key)
+            if slot is None:
+                slot = slot_index[key] = len(slots)
+                slots.append(key)
+            slot_of[i] = slot
+            results.append(ApplyResult.APPLIED)
+        if slots:
+            self._merge_slots(cols, slot_of, slots)
+        return results
+
+    def _merge_slots(self, cols: DeltaColumns, slot_of: IntArray, slots: list[ContribKey]) -> None:
+        for key in slots:
+            self._dirty.add(key)
+            self._changed.add((key[2], key[3]))
+        for name, layer in cols.layers.items():
+            elem_slot = slot_of[layer.owner]
+            keep = elem_slot >= 0
+            if not keep.all():
+                elem_slot = elem_slot[keep]
+                k = layer.k[keep]
+                values = {f: v[keep] for f, v in layer.values.items()}
+            else:
+                k, values = layer.k, layer.values
+            if k.shape[0] == 0:
+                continue
+            order, starts, run = _group(elem_slot * CELLS_PER_TILE + k)
+            sorted_v = {f: v[order] for f, v in values.items()}
+            k_u = k[order][starts]
+            slot_u = elem_slot[order][starts]
+            if name == SLIP_LAYER:
+                agg = sorted_v if run is None else {f: np.add.reduceat(v, starts) for f, v in sorted_v.items()}
+            else:
+                agg = _reduce_stats(sorted_v, starts, run)
+            bounds = np.searchsorted(slot_u, np.arange(len(slots) + 1))
+            for s, key in enumerate(slots):
+                lo, hi = int(bounds[s]), int(bounds[s + 1])
+                if lo == hi:
+                    continue
+                idx = k_u[lo:hi]
+                part = {f: v[lo:hi] for f, v in agg.items()}
+                fused = self._fused[(key[2], key[3])]
+                data = self._contrib[key].data
+                if name == SLIP_LAYER:
+                    for target in (data, fused):
+                        target.footholds[idx] += part["footholds"]
+                        target.events[idx] += part["events"]
+                else:
+                    stats = CellStats(part["n"], part["mean"], part["m2"], part["min"], part["max"])
+                    data.stats[name].merge_at(idx, stats)
+                    fused.stats[name].merge_at(idx, stats)
+
+    def merge_state(self, state: _TileBase) -> bool:
+        """A resync reply, keyed by its own (agent, epoch, tile): replaces ``C`` when ``seq > last``."""
+        tx, ty = int(state.tile[0]), int(state.tile[1])
+        key = (state.agent, int(state.epoch), tx, ty)
+        contrib = self._contrib.get(key)
+        if contrib is not None and state.seq <= contrib.seq:
+            return False
+        if state.seq <= 0:
+            return False
+        if contrib is None:
+            contrib = self._new_contribution(key)
+        contrib.data = TileData.from_message(state)
+        contrib.seq = int(state.seq)
+        contrib.t = float(state.t)
+        info = self.agent(state.agent)
+        info.resynced += 1
+        info.epochs.add(key[1])
+        self._recompute_fused((tx, ty))
+        self._dirty.add(key)
+        self._changed.add((tx, ty))
+        return True
+
+    def restore(self, contributions: Iterable[ContributionSnapshot]) -> int:
+        """Load contributions from the store (no dirty marks), then rebuild the fused tiles."""
+        tiles: set[TileKey] = set()
+        count = 0
+        for snap in contributions:
+            key = (snap.agent, snap.epoch, snap.tx, snap.ty)
+            contrib = self._contrib.get(key) or self._new_contribution(key)
+            contrib.data, contrib.seq, contrib.t = snap.data, snap.seq, snap.t
+            self.agent(snap.agent).epochs.add(snap.epoch)
+            tiles.add((snap.tx, snap.ty))
+            count += 1
+        for tile in tiles:
+            self._recompute_fused(tile)
+            self._changed.add(tile)
+        return count
+
+    def finish_batch(self) -> list[TileKey]:
+        """End a merge batch: bump ``version`` once if anything changed; the changed tiles."""
+        if not self._changed:
+            return []
+        self.version += 1
+        tiles = sorted(self._changed)
+        for tile in tiles:
+            self._tile_version[tile] = self.version
+        self._changed.clear()
+        return tiles
+
+    def take_dirty(self) -> list[ContributionSnapshot]:
+        """Copies of the contributions changed since the previous call (for a group commit)."""
+        out = []
+        for key in self._dirty:
+            c = self._contrib[key]
+            out.append(ContributionSnapshot(key[0], key[1], key[2], key[3], c.seq, c.t, c.data.copy()))
+        self._dirty.clear()
+        return out
+
+    def _new_contribution(self, key: ContribKey) -> Contribution:
+        contrib = self._contrib[key] = Contribution(TileData())
+        tile = (key[2], key[3])
+        self._by_tile.setdefault(tile, []).append(key)
+        self._fused.setdefault(tile, TileData())
+        return contrib
+
+    def _recompute_fused(self, tile: TileKey) -> None:
+        fused = TileData()
+        for key in self._by_tile.get(tile, []):
+            fused.merge(self._contrib[key].data)
+        self._fused[tile] = fused
+
+    # ---- single-message API (tests, REST tools): each call is its own batch ------------------
+
+    def apply_delta(self, d: TileDelta) -> ApplyResult:
+        """Merge one delta (``seq == last+1``), or report it a duplicate or a gap (dropped)."""
+        result = self.merge_columns(columns_of([d]))[0]
+        self.finish_batch()
+        return result
+
+    def apply_state(self, s: TileState) -> bool:
+        """Take one resync reply; True when it replaced its contribution."""
+        changed = self.merge_state(s)
+        self.finish_batch()
+        return changed
+
+    # ---- reads --------------------------------------------------------------------------------
+
+    def fused_tile(self, tx: int, ty: int) -> TileData | None:
+        """A copy of the fused tile (safe to use after the lock is released), None when unknown."""
+        tile = self._fused.get((int(tx), int(ty)))
+        return tile.copy() if tile is not None else None
+
+    def tile_version(self, tx: int, ty: int) -> int:
+        """The map version at which the tile last changed (0 = never)."""
+        return self._tile_version.get((int(tx), int(ty)), 0)
+
+    def tile_t(self, tx: int, ty: int) -> float:
+        """Mission time (s) of the newest observation in the fused tile (0 when unknown)."""
+        keys_ = self._by_tile.get((int(tx), int(ty)), [])
+        return max((self._contrib[key].t for key in keys_), default=0.0)
+
+    def tiles(self) -> list[TileKey]:
+        return sorted(self._fused)
+
+    def bounds(self) -> tuple[float, float, float, float] | None:
+        """``(xmin, ymin, xmax, ymax)``: outer edges of the known cells, None when none is known."""
+        lo_x = lo_y = math.inf
+        hi_x = hi_y = -math.inf
+        for (tx, ty), tile in self._fused.items():
+            k = np.flatnonzero(tile.known())
+            if k.size == 0:
+                continue
+            ix = tx * TILE_CELLS + k % TILE_CELLS
+            iy = ty * TILE_CELLS + k // TILE_CELLS
+            lo_x, hi_x = min(lo_x, int(ix.min())), max(hi_x, int(ix.max()) + 1)
+            lo_y, hi_y = min(lo_y, int(iy.min())), max(hi_y, int(iy.max()) + 1)
+        if lo_x == math.inf:
+            return None
+        r = self.res_m
+        return lo_x * r, lo_y * r, hi_x * r, hi_y * r
+
+    def contributors(self, tx: int, ty: int, k: int) -> list[str]:
+        """Agents with data in cell ``k`` of tile ``(tx, ty)`` in any layer (sorted, unique)."""
+        if not 0 <= int(k) < CELLS_PER_TILE:
+            return []
+        names = set()
+        for key in self._by_tile.get((int(tx), int(ty)), []):
+            data = self._contrib[key].data
+            if data.footholds[k] > 0 or data.events[k] > 0 or any(s.n[k] > 0 for s in data.stats.values()):
+                names.add(key[0])
+        return sorted(names)
+
+    def agent_tile(self, agent: str, tx: int, ty: int) -> TileData | None:
+        """The merge of ``agent``'s contributions (all its epochs) to one tile, None when it has none."""
+        keys = [key for key in self._by_tile.get((int(tx), int(ty)), []) if key[0] == agent]
+        if not keys:
+            return None
+        out = TileData()
+        for key in keys:
+            out.merge(self._contrib[key].data)
+        return out
+
+    def applied(self, agent: str) -> list[tuple[int, int, int, int]]:
+        """``(epoch, tx, ty, seq)`` of every contribution of ``agent`` (sorted)."""
+        return sorted((e, tx, ty, c.seq) for (a, e, tx, ty), c in self._contrib.items() if a == agent)
+
+    def applied_seq(self, agent: str, epoch: int, tx: int, ty: int) -> int:
+        c = self._contrib.get((agent, int(epoch), int(tx), int(ty)))
+        return c.seq if c is not None else 0
+
+    def lagging(self, status: AgentStatus) -> list[tuple[int, int, int]]:
+        """``(epoch, tx, ty)`` whose applied seq is below the status's digest (its epoch) or held list."""
+        out = []
+        entries = [(int(status.epoch), status.digest), *[(int(e), d) for e, d in status.held]]
+        for epoch, digest in entries:
+            for tx, ty, seq in digest:
+                if self.applied_seq(status.agent, epoch, tx, ty) < seq:
+                    out.append((epoch, int(tx), int(ty)))
+        return out
+
+    def contribution_count(self) -> int:
+        return len(self._contrib)
+
+
+def merged_tiles(groups: Iterable[dict[TileKey, TileData]]) -> dict[TileKey, TileData]:
+    """Offline merge of several tile maps (tests compare the fused map with it)."""
+    out: dict[TileKey, TileData] = {}
+    for tiles in groups:
+        for key, data in tiles.items():
+            out.setdefault(key, TileData()).merge(data)
+    return out
+
+
+__all__ = [
+    "STATS_LAYERS", "AgentInfo", "ApplyResult", "Contribution", "ContributionSnapshot", "DeltaColumns",
+    "LayerColumns", "MissionMap", "columns_of", "merged_tiles",
+]

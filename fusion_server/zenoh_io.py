@@ -1,0 +1,266 @@
+"""The fusion server's Zenoh side: session, subscribers, queryables, fused updates, resync queries.
+
+Callbacks run on Zenoh's threads and must never stall them (notes/zenoh.md): the subscribers only
+hand ``(kind, key, bytes)`` to :meth:`Ingest.offer`; the queryables read the registry under its lock
+(a few ms at most) and drop the query at once. State queries (``session.get`` with consolidation
+``NONE``, one reply per epoch the agent holds) run on :class:`Resyncer` worker threads, never on the
+ingest thread, deduplicated per tile and rate-limited per tile.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import queue
+import threading
+import time
+from collections.abc import Iterator
+
+import zenoh
+
+from fusion_server.fused_map import MissionMap
+from fusion_server.ingest import Ingest
+from fusion_server.registry import Registry
+from fusion_server.settings import FusionSettings
+from schemas import codec, keys
+from schemas.messages import AppliedList, FusedUpdates, TileState
+from schemas.tile import TileData
+from schemas.zenoh_config import zenoh_config_json
+
+log = logging.getLogger(__name__)
+
+TileReq = tuple[str, str, int, int]
+"""``(mission, agent, tx, ty)``."""
+
+
+def session_config(settings: FusionSettings) -> zenoh.Config:
+    """Router (listening) by default, client of ``connect`` routers when given (settings docstring)."""
+    mode = settings.zenoh_mode
+    listen = settings.listen if mode != "client" else []
+    return zenoh.Config.from_json5(zenoh_config_json(mode, listen=listen, connect=settings.connect))
+
+
+class Resyncer:
+    """Worker threads that ask agents for tile states and feed the replies to the ingest queue."""
+
+    def __init__(self, session: zenoh.Session, ingest: Ingest, registry: Registry,
+                 settings: FusionSettings) -> None:
+        self._session = session
+        self._ingest = ingest
+        self._registry = registry
+        self._settings = settings
+        self._queue: queue.Queue[TileReq | None] = queue.Queue(maxsize=settings.resync_queue)
+        self._lock = threading.Lock()
+        self._outstanding: set[TileReq] = set()
+        self._last_s: dict[TileReq, float] = {}
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._run, name=f"fusion-resync-{i}", daemon=True)
+                         for i in range(settings.resync_workers)]
+
+    def start(self) -> None:
+        for thread in self._threads:
+            thread.start()
+
+    def stop(self, timeout_s: float) -> None:
+        self._stop.set()
+        for _ in self._threads:
+            with contextlib.suppress(queue.Full):
+                self._queue.put_nowait(None)
+        deadline = time.monotonic() + timeout_s
+        for thread in self._threads:
+            thread.join(max(0.0, deadline - time.monotonic()))
+
+    def request(self, mission: str, agent: str, tx: int, ty: int) -> bool:
+        """Queue a state query unless one is outstanding or the tile was asked for very recently."""
+        req = (mission, agent, int(tx), int(ty))
+        counters = self._registry.counters
+        now = time.monotonic()
+        with self._lock:
+            if req in self._outstanding:
+                counters["resync_deduplicated"] += 1
+                return False
+            if now - self._last_s.get(req, -1e18) < self._settings.resync_min_interval_s:
+                counters["resync_rate_limited"] += 1
+                return False
+            self._outstanding.add(req)
+            self._last_s[req] = now
+        try:
+            self._queue.put_nowait(req)
+        except queue.Full:
+            with self._lock:
+                self._outstanding.discard(req)
+            counters["resync_dropped"] += 1
+            return False
+        counters["resync_requests"] += 1
+        return True
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            req = self._queue.get()
+            if req is None:
+                return
+            try:
+                self._query(req)
+            except Exception:
+                self._registry.counters["resync_errors"] += 1
+                log.exception("state query %s failed", req)
+            finally:
+                with self._lock:
+                    self._outstanding.discard(req)
+                    self._last_s[req] = time.monotonic()
+
+    def _query(self, req: TileReq) -> None:
+        mission, agent, tx, ty = req
+        replies = self._session.get(keys.state(mission, agent, tx, ty),
+                                    consolidation=zenoh.ConsolidationMode.NONE,
+                                    timeout=self._settings.resync_timeout_s)
+        got = 0
+        for reply in replies:
+            sample = reply.ok
+            if sample is None:
+                self._registry.counters["resync_error_replies"] += 1
+                continue
+            got += 1
+            self._ingest.put_reply(str(sample.key_expr), sample.payload.to_bytes())
+        if not got:
+            self._registry.counters["resync_unanswered"] += 1
+
+
+TileStateArgs = tuple[str, int, int, float, int, float, str, TileData]
+
+
+def fused_state(mission: str, tx: int, ty: int, res_m: float, version: int, t: float, gia_support: str,
+                tile: TileData) -> TileState:
+    """A fused tile on the wire: agent ``"fused"``, epoch 0, seq = the tile's version."""
+    layers, slip = tile.sparse_layers()
+    return TileState(mission=mission, agent="fused", epoch=0, tile=(tx, ty), res=res_m, seq=version, t=t,
+                     gia_support=gia_support, layers=layers, slip=slip)
+
+
+class ZenohIO:
+    """Everything the service declares on its session; the session lives in ``open()``'s ``with``."""
+
+    def __init__(self, registry: Registry, ingest: Ingest, settings: FusionSettings) -> None:
+        self.registry = registry
+        self.ingest = ingest
+        self.settings = settings
+        self.session: zenoh.Session | None = None
+        self.resyncer: Resyncer | None = None
+        self._ke_cache: dict[str, zenoh.KeyExpr] = {}
+
+    @contextlib.contextmanager
+    def open(self) -> Iterator[ZenohIO]:
+        """Open the session and declare everything; leaving the block undeclares and closes it."""
+        with zenoh.open(session_config(self.settings)) as session:
+            self.session = session
+            self.resyncer = Resyncer(session, self.ingest, self.registry, self.settings)
+            self.resyncer.start()
+            entities = []
+            try:
+                entities.append(session.declare_subscriber(keys.all_deltas(), self._on_delta))
+                entities.append(session.declare_subscriber(keys.all_status(), self._on_status))
+                entities.append(session.liveliness().declare_subscriber(
+                    keys.all_agent_tokens(), self._on_token, history=True))
+                entities.append(session.declare_queryable(keys.all_fused_applied(), self._on_applied))
+                entities.append(session.declare_queryable(keys.all_fused_tiles(), self._on_tiles))
+                yield self
+            finally:
+                for entity in entities:
+                    with contextlib.suppress(Exception):
+                        entity.undeclare()
+                self.resyncer.stop(self.settings.stop_timeout_s)
+                self.session = None
+
+    # ---- publishing ---------------------------------------------------------------------------
+
+    def publish_updates(self, mission: str, version: int, tiles: list[tuple[int, int]]) -> None:
+        session = self.session
+        if session is None:
+            return
+        session.put(keys.fused_updates(mission), codec.encode(FusedUpdates(version=version, tiles=tiles)),
+                    congestion_control=zenoh.CongestionControl.DROP)
+
+    def request_resync(self, mission: str, agent: str, tx: int, ty: int) -> None:
+        if self.resyncer is not None:
+            self.resyncer.request(mission, agent, tx, ty)
+
+    # ---- subscriber callbacks: enqueue only ---------------------------------------------------
+
+    def _on_delta(self, sample: zenoh.Sample) -> None:
+        self.ingest.offer("delta", str(sample.key_expr), sample.payload.to_bytes())
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        self.ingest.offer("status", str(sample.key_expr), sample.payload.to_bytes())
+
+    def _on_token(self, sample: zenoh.Sample) -> None:
+        kind = "token_put" if sample.kind == zenoh.SampleKind.PUT else "token_delete"
+        self.ingest.offer(kind, str(sample.key_expr), b"")
+
+    # ---- queryables ---------------------------------------------------------------------------
+
+    def _ke(self, key: str) -> zenoh.KeyExpr:
+        ke = self._ke_cache.get(key)
+        if ke is None:
+            if len(self._ke_cache) > 100_000:
+                self._ke_cache.clear()
+            ke = self._ke_cache[key] = zenoh.KeyExpr(key)
+        return ke
+
+    def _missions_matching(self, query_ke: zenoh.KeyExpr, prefix_of: str) -> list[MissionMap]:
+        return [mm for m, mm in self.registry.missions.items()
+                if query_ke.intersects(self._ke(f"{keys.ROOT}/{m}/fused/{prefix_of}/**"))]
+
+    def _on_applied(self, query: zenoh.Query) -> None:
+        """``fused/applied/<agent>`` → AppliedList; an unknown agent or mission gets an empty list."""
+        try:
+            self.registry.counters["queries_applied"] += 1
+            selector = str(query.key_expr)
+            replies: list[tuple[str, bytes]] = []
+            try:
+                parsed = keys.parse(selector)
+            except keys.KeyExprError:
+                parsed = None
+            with self.registry.lock:
+                if parsed is not None and parsed.kind == "fused_applied" and parsed.agent is not None:
+                    mm = self.registry.mission(parsed.mission)
+                    applied = mm.applied(parsed.agent) if mm is not None else []
+                    replies.append((selector, codec.encode(AppliedList(applied=applied))))
+                else:
+                    query_ke = zenoh.KeyExpr(selector)
+                    for mm in self._missions_matching(query_ke, "applied"):
+                        for agent in sorted(mm.agents):
+                            key = keys.fused_applied(mm.mission, agent)
+                            if query_ke.intersects(self._ke(key)):
+                                replies.append((key, codec.encode(AppliedList(applied=mm.applied(agent)))))
+            for key, payload in replies:
+                query.reply(key, payload)
+        except Exception:
+            self.registry.counters["query_errors"] += 1
+            log.exception("applied query %s failed", query.key_expr)
+        finally:
+            query.drop()
+
+    def _on_tiles(self, query: zenoh.Query) -> None:
+        """``fused/tile/<tx>/<ty>`` (or a wildcard) → fused TileState per tile (agent "fused", epoch 0,
+        seq = the tile's version)."""
+        try:
+            self.registry.counters["queries_tiles"] += 1
+            selector = str(query.key_expr)
+            query_ke = zenoh.KeyExpr(selector)
+            found: list[tuple[str, TileStateArgs]] = []
+            with self.registry.lock:
+                for mm in self._missions_matching(query_ke, "tile"):
+                    for tx, ty in mm.tiles():
+                        key = keys.fused_tile(mm.mission, tx, ty)
+                        tile = mm.fused_tile(tx, ty) if query_ke.intersects(self._ke(key)) else None
+                        if tile is not None:
+                            found.append((key, (mm.mission, tx, ty, mm.res_m, mm.tile_version(tx, ty),
+                                                mm.tile_t(tx, ty), mm.gia_support, tile)))
+            replies = [(key, codec.encode(fused_state(*args))) for key, args in found]
+            for key, payload in replies:
+                query.reply(key, payload)
+        except Exception:
+            self.registry.counters["query_errors"] += 1
+            log.exception("fused tile query %s failed", query.key_expr)
+        finally:
+            query.drop()

@@ -1,0 +1,293 @@
+"""One simulated scout: a MuJoCo world (robot + terrain), the trot controller, ProprioFrames + truth.
+
+    scout = SimScout(robot="laikago", terrain=make_terrain("lunar:3"), route=terrain.route("via-a"))
+    frames, truth = scout.step_batch(0.1)        # ProprioFrames (schemas) and TruthBatch (sim only)
+    result = scout.run(120.0, on_frames=agent.step)
+
+Per control tick: ``mj_step1`` (kinematics of the current state), controller, record the state
+(joints, base pose), ``mj_step2`` (forces, accelerometer, touch sensors, then integration), record the
+acceleration-stage values and the ground truth of the same state; with control_hz below 1/timestep the
+remaining physics steps of the tick hold the torques.
+
+Frames (DESIGN.md): joints in pinocchio's order; ``tau`` the applied motor torques; ``imu_acc`` the
+accelerometer's specific force (≈ +g·z at rest); ``base_*`` the state estimate = the simulator's pose,
+plus optional noise: white Gaussian noise of std ``pose_noise`` (m) on the position and a random-walk
+drift of ``pose_drift`` (m/√s), both from ``numpy.random.default_rng(seed)``; ``contact`` = touch
+sensor > ``TrotParams.contact_n``; ``foot_p_des`` / ``foot_v_des`` from the controller (base frame; a
+stance foot has its touchdown point as desired position and no desired velocity: NaN).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import mujoco
+import numpy as np
+
+from schemas.limits import FEET
+from schemas.messages import ProprioFrames
+from sim_fleet.controller import TrotController, TrotParams
+from sim_fleet.robot import RobotInfo, build_world, urdf_path
+from sim_fleet.truth import TruthBatch, TruthProbe
+
+if TYPE_CHECKING:
+    from sim_fleet.terrain import Terrain
+
+FALL_TILT_DEG = 60.0
+
+
+@functools.lru_cache(maxsize=8)
+def pinocchio_joint_names(robot: str) -> tuple[str, ...]:
+    """The 12 joint names in pinocchio's order (the frames' column order)."""
+    import pinocchio as pin
+
+    model = pin.buildModelFromUrdf(str(urdf_path(robot)), pin.JointModelFreeFlyer())
+    return tuple(model.names[2:])
+
+
+@dataclass(frozen=True)
+class SimResult:
+    """Outcome of ``SimScout.run``."""
+
+    distance_m: float  # progress along the route (xy)
+    mean_speed_mps: float  # distance / (sim time after the initial stand)
+    fell: bool
+    reached_goal: bool
+    sim_time_s: float
+    wall_s: float
+    real_time_factor: float
+    odometer_m: float  # xy path length of the base
+
+
+def _route_progress(route: np.ndarray, cum: np.ndarray, p: np.ndarray, seg_max: int) -> float:
+    """Arc length (m) of p's projection on the route polyline, over segments 0..seg_max."""
+    best_d, best_s = math.inf, 0.0
+    for i in range(min(seg_max, len(route) - 2) + 1):
+        a, b = route[i], route[i + 1]
+        ab = b - a
+        ll = float(ab @ ab)
+        u = 0.0 if ll == 0.0 else min(1.0, max(0.0, float((p - a) @ ab) / ll))
+        q = a + u * ab
+        d = float(np.hypot(*(p - q)))
+        if d < best_d:
+            best_d, best_s = d, float(cum[i] + u * math.sqrt(ll))
+    return best_s
+
+
+class SimScout:
+    """A simulated quadruped scout walking a route over a terrain."""
+
+    def __init__(
+        self,
+        robot: str = "laikago",
+        terrain: Terrain | None = None,
+        route: Sequence[tuple[float, float]] | None = None,
+        speed_mps: float = 0.2,
+        control_hz: int = 500,
+        gravity: float = 1.62,
+        pose_noise: float = 0.0,
+        seed: int = 0,
+        mission: str = "demo",
+        agent: str = "scout-1",
+        pose_drift: float = 0.0,
+        params: TrotParams | None = None,
+        friction: float = 0.8,
+    ) -> None:
+        self.robot = robot
+        self.terrain = terrain
+        if route is None:
+            route = terrain.route("direct") if terrain is not None else [(0.0, 0.0), (14.0, 0.0)]
+        self.route = [(float(x), float(y)) for x, y in route]
+        self.mission, self.agent = mission, agent
+        self.gravity = gravity
+        self.model, self.info = build_world(robot, terrain, gravity, friction)
+        self.data = mujoco.MjData(self.model)
+        dt = float(self.model.opt.timestep)
+        self.substeps = max(1, round(1.0 / (control_hz * dt)))
+        self.control_dt = self.substeps * dt
+        self._place_robot()
+        mujoco.mj_forward(self.model, self.data)
+        self.controller = TrotController(self.model, self.info, self.route, speed_mps, params)
+        self.truth_probe = TruthProbe(self.model, self.info)
+        self.rng = np.random.default_rng(seed)
+        self.pose_noise = float(pose_noise)
+        self.pose_drift = float(pose_drift)
+        self._drift = np.zeros(3)
+        self.joint_names = list(pinocchio_joint_names(robot))
+        info = self.info
+        mj_names = list(info.joint_names)
+        self._q_perm = np.array([mj_names.index(n) for n in self.joint_names])
+        act_of_joint = {self.model.joint(int(self.model.actuator_trnid[a, 0])).name: a
+                        for a in range(self.model.nu)}
+        self._act_perm = np.array([act_of_joint[n] for n in self.joint_names])
+        self._acc_adr = info.sensor_adr["imu_acc"]
+        self._gyro_adr = info.sensor_adr["imu_gyro"]
+        self._touch_adr = info.sensor_adr["FL_touch"]
+        self._fallen = False
+        self._route_np = np.asarray(self.route, dtype=float)
+        seg = np.hypot(*np.diff(self._route_np, axis=0).T) if len(self.route) > 1 else np.zeros(0)
+        self._route_cum = np.concatenate(([0.0], np.cumsum(seg)))
+        self.route_length_m = float(self._route_cum[-1])
+        self._progress = 0.0
+        self._odometer = 0.0
+        self._last_xy = self.data.qpos[0:2].copy()
+        self._start_t = float(self.data.time)
+
+    # -- setup --------------------------------------------------------------------------------------
+    def _place_robot(self) -> None:
+        info, d = self.info, self.data
+        if self.terrain is not None:
+            x, y, yaw = self.terrain.start_pose(self.route)
+        else:
+            (x, y), yaw = self.route[0], 0.0
+            if len(self.route) > 1:
+                yaw = math.atan2(self.route[1][1] - y, self.route[1][0] - x)
+        c, s = math.cos(yaw), math.sin(yaw)
+        feet = info.foot_stand_b
+        fx = x + c * feet[:, 0] - s * feet[:, 1]
+        fy = y + s * feet[:, 0] + c * feet[:, 1]
+        ground = 0.0
+        if self.terrain is not None:
+            ground = float(np.max(self.terrain.height_at(fx, fy)))
+        d.qpos[0:3] = (x, y, ground - float(feet[:, 2].min()) + info.foot_radius_m + 0.005)
+        d.qpos[3:7] = (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw))
+        d.qpos[7:] = info.stand_q
+        d.qvel[:] = 0.0
+
+    # -- state --------------------------------------------------------------------------------------
+    @property
+    def t(self) -> float:
+        return float(self.data.time)
+
+    @property
+    def fallen(self) -> bool:
+        return self._fallen
+
+    @property
+    def reached_goal(self) -> bool:
+        return bool(self.controller.reached_goal)
+
+    @property
+    def distance_m(self) -> float:
+        return self._progress
+
+    @property
+    def odometer_m(self) -> float:
+        return self._odometer
+
+    @property
+    def robot_info(self) -> RobotInfo:
+        return self.info
+
+    # -- stepping -----------------------------------------------------------------------------------
+    def step_batch(self, duration_s: float = 0.1) -> tuple[ProprioFrames, TruthBatch]:
+        """Simulate ``duration_s`` (rounded to whole control ticks, at least one)."""
+        n = max(1, round(duration_s / self.control_dt))
+        m, d, ctrl, probe = self.model, self.data, self.controller, self.truth_probe
+        tb = TruthBatch.empty(n)
+        t_arr = tb.t
+        q = np.empty((n, 12))
+        qd = np.empty((n, 12))
+        tau = np.empty((n, 12))
+        acc = np.empty((n, 3))
+        gyro = np.empty((n, 3))
+        contact = np.empty((n, 4), dtype=np.uint8)
+        p_des = np.empty((n, 4, 3))
+        v_des = np.empty((n, 4, 3))
+        qpos, qvel, sdata = d.qpos, d.qvel, d.sensordata
+        qp, ap = self._q_perm + 7, self._act_perm
+        dp = self._q_perm + 6
+        a0, g0, c0 = self._acc_adr, self._gyro_adr, self._touch_adr
+        thr = ctrl.p.contact_n
+        for k in range(n):
+            mujoco.mj_step1(m, d)
+            ctrl.compute(d)
+            t = float(d.time)
+            q[k] = qpos[qp]
+            qd[k] = qvel[dp]
+            tb.base_p[k] = qpos[0:3]
+            tb.base_q[k] = qpos[[4, 5, 6, 3]]
+            tb.base_v[k] = qvel[0:3]
+            tb.base_w[k] = qvel[3:6]
+            gyro[k] = sdata[g0:g0 + 3]
+            p_des[k] = ctrl.foot_p_des_b
+            v_des[k] = ctrl.foot_v_des_b
+            mujoco.mj_step2(m, d)
+            tau[k] = d.actuator_force[ap]
+            acc[k] = sdata[a0:a0 + 3]
+            contact[k] = sdata[c0:c0 + 4] > thr
+            probe.measure(d, tb, k, t)
+            for _ in range(self.substeps - 1):
+                mujoco.mj_step(m, d)
+        self._update_status(tb)
+        base_p = tb.base_p.copy()
+        if self.pose_noise > 0.0 or self.pose_drift > 0.0:
+            steps = self.rng.normal(0.0, self.pose_drift * math.sqrt(self.control_dt), (n, 3))
+            drift = self._drift + np.cumsum(steps, axis=0)
+            self._drift = drift[-1].copy()
+            base_p += drift + self.rng.normal(0.0, self.pose_noise, (n, 3))
+        frames = ProprioFrames(
+            mission=self.mission, agent=self.agent, robot=self.robot, n=n, joints=self.joint_names,
+            feet=list(FEET), gravity=self.gravity, gait_period=ctrl.gait_period, t=t_arr.copy(),
+            q=q, qd=qd, tau=tau, imu_acc=acc, imu_gyro=gyro, base_p=base_p, base_q=tb.base_q.copy(),
+            base_v=tb.base_v.copy(), base_w=tb.base_w.copy(), contact=contact, foot_p_des=p_des,
+            foot_v_des=v_des,
+        )
+        return frames, tb
+
+    def _update_status(self, tb: TruthBatch) -> None:
+        d = self.data
+        rot = d.xmat[self.info.base_body]
+        if rot[8] < math.cos(math.radians(FALL_TILT_DEG)) or bool(tb.trunk_contact.any()):
+            self._fallen = True
+        xy = d.qpos[0:2].copy()
+        self._odometer += float(np.hypot(*(xy - self._last_xy)))
+        self._last_xy = xy
+        seg = max(0, self.controller.wp_index - 1)
+        self._progress = max(self._progress,
+                             _route_progress(self._route_np, self._route_cum, xy, seg))
+
+    def run(
+        self,
+        duration_s: float,
+        on_frames: Callable[[ProprioFrames], Any] | None = None,
+        progress: bool = False,
+        stop_at_goal: bool = True,
+        batch_s: float = 0.1,
+        on_truth: Callable[[TruthBatch], Any] | None = None,
+    ) -> SimResult:
+        """Walk until ``duration_s`` of simulated time, a fall, or the goal (``stop_at_goal``)."""
+        wall0 = time.perf_counter()
+        t_run0 = self.t
+        t_end = self.t + duration_s
+        bar: Any = None
+        if progress:
+            from tqdm import tqdm
+
+            bar = tqdm(total=round(duration_s, 1), unit="sim s", desc=self.agent)
+        while self.t < t_end - 1e-9:
+            t0 = self.t
+            frames, truth = self.step_batch(min(batch_s, t_end - self.t))
+            if on_frames is not None:
+                on_frames(frames)
+            if on_truth is not None:
+                on_truth(truth)
+            if bar is not None:
+                bar.update(round(self.t - t0, 3))
+            if self._fallen or (stop_at_goal and self.reached_goal):
+                break
+        if bar is not None:
+            bar.close()
+        wall = time.perf_counter() - wall0
+        walk_t = max(1e-9, self.t - self._start_t - self.controller.p.stand_s)
+        return SimResult(
+            distance_m=self._progress, mean_speed_mps=self._progress / walk_t, fell=self._fallen,
+            reached_goal=self.reached_goal, sim_time_s=self.t - self._start_t, wall_s=wall,
+            real_time_factor=(self.t - t_run0) / wall if wall > 0 else 0.0,
+            odometer_m=self._odometer,
+        )

@@ -1,0 +1,181 @@
+"""The fusion protocol end to end in one process: a real FusionService (the router) and real
+:class:`agent.node.AgentNode` s fed by local grids, with deltas dropped, duplicated and reordered by the
+agent's fault injector. Gaps and digests resync through the agents' state queryables; the fused map ends
+equal to the offline merge of the grids; restarts of the server and of an agent lose nothing."""
+
+from __future__ import annotations
+
+import socket
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from agent.grid import LocalGrid, merge_grids
+from agent.node import AgentNode
+from agent.settings import AgentSettings
+from fusion_server.service import FusionService
+from fusion_server.settings import FusionSettings
+from schemas import codec, keys
+from schemas.limits import STATS_LAYERS
+from schemas.messages import AppliedList, TileState
+from schemas.tile import TileData
+from schemas.zenoh_config import zenoh_config_json
+
+MISSION = "proto"
+
+
+def free_endpoint() -> str:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+def wait_for(cond: Callable[[], bool], timeout_s: float = 15.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.02)
+    return cond()
+
+
+def feed(grid: LocalGrid, rng: np.random.Generator, t: float, n: int = 40) -> None:
+    """Random observations around the origin (several tiles, negative coordinates included)."""
+    x = rng.uniform(-10.0, 10.0, n)
+    y = rng.uniform(-10.0, 10.0, n)
+    for layer in STATS_LAYERS:
+        grid.add_stats(layer, x, y, rng.normal(0.3, 0.1, n), t)
+    grid.add_slip(x, y, rng.integers(0, 3, n), rng.integers(0, 2, n), t)
+
+
+def node_for(endpoint: str, agent: str, grid: LocalGrid, state_dir: Path | None = None,
+             **faults: object) -> AgentNode:
+    settings = AgentSettings(mission=MISSION, agent=agent, connect=[endpoint], flush_timeout_s=10.0,
+                             status_period_s=0.2, state_dir=state_dir, **faults)  # type: ignore[arg-type]
+    return AgentNode(settings, grid)
+
+
+def assert_fused_equals(service: FusionService, want: dict[tuple[int, int], TileData]) -> None:
+    with service.registry.lock:
+        mm = service.registry.mission(MISSION)
+        assert mm is not None
+        assert mm.tiles() == sorted(want)
+        got = {tile: mm.fused_tile(*tile) for tile in want}
+    for tile, data in want.items():
+        g = got[tile]
+        assert g is not None
+        np.testing.assert_array_equal(g.footholds, data.footholds)
+        np.testing.assert_array_equal(g.events, data.events)
+        for name in STATS_LAYERS:
+            np.testing.assert_array_equal(g.stats[name].n, data.stats[name].n)
+            np.testing.assert_allclose(g.stats[name].mean, data.stats[name].mean, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(g.stats[name].m2, data.stats[name].m2, rtol=1e-9, atol=1e-12)
+
+
+@pytest.fixture
+def endpoint() -> str:
+    return free_endpoint()
+
+
+@pytest.fixture
+def service(endpoint: str, tmp_path: Path) -> Iterator[FusionService]:
+    settings = FusionSettings(listen=[endpoint], db=tmp_path / "fusion.sqlite", commit_interval_s=0.05,
+                              resync_min_interval_s=0.1)
+    with FusionService(settings) as svc:
+        yield svc
+
+
+def run_agent(node: AgentNode, grid: LocalGrid, rng: np.random.Generator, steps: int) -> None:
+    for i in range(steps):
+        feed(grid, rng, t=float(i))
+        node.publish_deltas()
+        if i % 5 == 0:
+            node.publish_status()
+        time.sleep(0.005)
+
+
+def test_lossy_agents_converge_to_the_offline_merge(service: FusionService, endpoint: str) -> None:
+    rng = np.random.default_rng(11)
+    grids = [LocalGrid(MISSION, f"scout-{i}", epoch=1000 + i) for i in (1, 2)]
+    nodes = [node_for(endpoint, g.agent, g, fault_drop=0.3, fault_duplicate=0.1, fault_reorder=0.1,
+                      fault_seed=i) for i, g in enumerate(grids)]
+    with nodes[0], nodes[1]:
+        assert wait_for(lambda: all(service.registry.is_online(MISSION, g.agent) for g in grids), 5.0)
+        for _ in range(2):
+            for node, grid in zip(nodes, grids):
+                run_agent(node, grid, rng, steps=10)
+        for node in nodes:
+            assert node.shutdown(timeout_s=15.0) == []  # graceful flush: the server holds everything
+        counters = service.registry.counters
+        assert counters["deltas_gap"] > 0 and counters["resync_applied"] > 0
+        assert counters["deltas_duplicate"] > 0
+        assert_fused_equals(service, merge_grids(grids))
+    assert wait_for(lambda: not service.registry.is_online(MISSION, "scout-1"), 5.0)
+
+    # the queryables: applied list per agent, fused tiles with seq = tile version
+    with zenoh.open(zenoh.Config.from_json5(zenoh_config_json("client", connect=[endpoint]))) as client:
+        replies = [r.ok for r in client.get(keys.fused_applied(MISSION, "scout-1"), timeout=5.0) if r.ok]
+        (applied,) = [codec.decode_as(s.payload.to_bytes(), AppliedList) for s in replies]
+        assert sorted((tx, ty, seq) for _, tx, ty, seq in applied.applied) == grids[0].digest()
+        states = [codec.decode_as(r.ok.payload.to_bytes(), TileState)
+                  for r in client.get(keys.fused_tiles_all(MISSION), timeout=5.0) if r.ok]
+    mm = service.registry.mission(MISSION)
+    assert mm is not None
+    assert sorted(tuple(s.tile) for s in states) == mm.tiles()
+    for s in states:
+        assert s.agent == "fused" and s.epoch == 0 and s.seq == mm.tile_version(*s.tile) > 0
+        tile = TileData.from_message(s)
+        want = merge_grids(grids)[tuple(s.tile)]  # type: ignore[index]
+        np.testing.assert_array_equal(tile.footholds, want.footholds)
+
+
+def test_server_restart_resyncs_from_live_digests(endpoint: str, tmp_path: Path) -> None:
+    rng = np.random.default_rng(12)
+    settings = FusionSettings(listen=[endpoint], db=tmp_path / "fusion.sqlite", commit_interval_s=0.05,
+                              resync_min_interval_s=0.1)
+    grid = LocalGrid(MISSION, "scout-1", epoch=2000)
+    node = node_for(endpoint, "scout-1", grid, fault_drop=0.2, fault_seed=3)
+    first = FusionService(settings)
+    first.start()
+    try:
+        with node:
+            assert wait_for(lambda: first.registry.is_online(MISSION, "scout-1"), 5.0)
+            run_agent(node, grid, rng, steps=10)
+            assert first.flush(5.0)
+            first.stop()
+            run_agent(node, grid, rng, steps=5)  # server down: these deltas go nowhere
+            with FusionService(settings) as second:
+                mm = second.registry.mission(MISSION)
+                assert mm is not None and mm.contribution_count() > 0  # rebuilt from the store
+                assert wait_for(lambda: second.registry.is_online(MISSION, "scout-1"), 15.0)  # reconnected
+                run_agent(node, grid, rng, steps=2)
+                assert node.shutdown(timeout_s=15.0) == []
+                assert_fused_equals(second, merge_grids([grid]))
+    finally:
+        first.stop()
+
+
+def test_restarted_agent_heals_what_its_previous_epoch_lost(
+        service: FusionService, endpoint: str, tmp_path: Path) -> None:
+    rng = np.random.default_rng(13)
+    state_dir = tmp_path / "state"
+    old = LocalGrid(MISSION, "scout-1", epoch=3000)
+    with node_for(endpoint, "scout-1", old, state_dir=state_dir, fault_drop_final=True) as node:
+        run_agent(node, old, rng, steps=4)
+        feed(old, rng, t=10.0)
+        assert node.shutdown(timeout_s=0.0) != []  # last deltas dropped, no time to heal them
+    new = LocalGrid(MISSION, "scout-1", epoch=3001)
+    with node_for(endpoint, "scout-1", new, state_dir=state_dir) as node:
+        assert node.held.epochs  # the old epoch is served from disk
+        run_agent(node, new, rng, steps=3)
+        assert node.shutdown(timeout_s=15.0) == []
+        mm = service.registry.mission(MISSION)
+        assert mm is not None
+        assert wait_for(lambda: sorted((tx, ty, seq) for e, tx, ty, seq in mm.applied("scout-1")
+                                       if e == 3000) == old.digest(), 15.0)
+        assert service.flush(5.0)
+        assert_fused_equals(service, merge_grids([old, new]))

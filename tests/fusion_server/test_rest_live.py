@@ -1,0 +1,69 @@
+"""WebSocket /live: a hello with the map version, then the registry's events as the ingest emits them."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.testclient import TestClient
+
+from fusion_server.registry import Registry
+from fusion_server.routers.live import LiveHub
+
+
+def test_hello_then_tiles_event_after_a_delta(client: TestClient, registry: Registry,
+                                              builder: Callable[..., Any], feed: Callable[..., Any]) -> None:
+    version = registry.missions["m1"].version
+    with client.websocket_connect("/api/v1/missions/m1/live") as ws:
+        hello = ws.receive_json()
+        assert hello == {"type": "hello", "mission": "m1", "version": version, "exists": True, "tiles": 4}
+        b = builder("scout-1", epoch=2)  # a new epoch: its seqs start again at 1
+        b.stats(5, 5, "elevation", 0.7)
+        tiles = feed(b.deltas())
+        with registry.lock:
+            new_version = registry.missions["m1"].version
+        # what the ingest thread does after a merge batch, outside the lock
+        registry.notify({"type": "other-mission", "mission": "m2", "version": 1, "tiles": [[0, 0]]})
+        registry.notify({"type": "tiles", "mission": "m1", "version": new_version,
+                         "tiles": [list(t) for t in tiles]})
+        registry.notify({"type": "agent", "mission": "m1", "agent": "scout-1", "epoch": 1, "t": 9.0,
+                         "pose": {"p": [1.0, 2.0, 0.4], "q": [0, 0, 0, 1]}, "twist": {"v": [0, 0, 0], "w": [0, 0, 0]}})
+        event = ws.receive_json()
+        assert event == {"type": "tiles", "mission": "m1", "version": new_version, "tiles": [[0, 0]]}
+        assert new_version > version
+        pose = ws.receive_json()
+        assert pose["type"] == "agent" and pose["pose"]["p"] == [1.0, 2.0, 0.4]
+
+
+def test_a_mission_that_does_not_exist_yet(client: TestClient) -> None:
+    with client.websocket_connect("/api/v1/missions/later/live") as ws:
+        assert ws.receive_json() == {"type": "hello", "mission": "later", "version": 0, "exists": False, "tiles": 0}
+
+
+def test_listener_is_removed_when_the_client_leaves(client: TestClient, app: FastAPI, registry: Registry) -> None:
+    with client.websocket_connect("/api/v1/missions/m1/live") as ws:
+        ws.receive_json()
+        assert app.state.live.clients() == 1
+    for _ in range(100):
+        if app.state.live.clients() == 0:
+            break
+        asyncio.run(asyncio.sleep(0.01))
+    assert app.state.live.clients() == 0
+    registry.notify({"type": "tiles", "mission": "m1", "version": 99, "tiles": []})  # nobody to send to
+
+
+def test_slow_client_loses_the_oldest_events() -> None:
+    async def scenario() -> tuple[list[int], int]:
+        hub = LiveHub(queue_events=3)
+        sub = hub.subscribe("m1")
+        for v in range(5):
+            hub.on_event({"type": "tiles", "mission": "m1", "version": v, "tiles": []})
+        await asyncio.sleep(0)  # run the call_soon_threadsafe callbacks
+        got = [sub.queue.get_nowait()["version"] for _ in range(sub.queue.qsize())]
+        hub.unsubscribe(sub)
+        return got, hub.counters["ws_dropped"]
+
+    got, dropped = asyncio.run(scenario())
+    assert got == [2, 3, 4] and dropped == 2

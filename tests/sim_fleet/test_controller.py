@@ -1,0 +1,141 @@
+"""Trot controller pieces: stance-force QP, swing cycloid, schedule, terrain plane, gain scaling."""
+
+from __future__ import annotations
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from sim_fleet.balance_qp import BalanceQP
+from sim_fleet.controller import TrotController, TrotParams
+from sim_fleet.gait import PlaneEstimate, TrotSchedule
+from sim_fleet.robot import build_world
+from sim_fleet.swing import cycloid
+
+R_FEET = np.array([[0.2, 0.12, -0.39], [0.2, -0.12, -0.39], [-0.24, 0.12, -0.39], [-0.24, -0.12, -0.39]])
+
+
+def _wrench(f: np.ndarray, r: np.ndarray) -> np.ndarray:
+    return np.concatenate([f.sum(axis=0), np.cross(r, f).sum(axis=0)])
+
+
+def test_qp_static_support_balances_weight() -> None:
+    qp = BalanceQP(mu=0.5, f_min=1.0, f_max=150.0)
+    w = np.array([0.0, 0.0, 41.2, 0.0, 0.0, 0.0])
+    f = qp.solve(R_FEET, w, (True,) * 4, np.array([0.0, 0.0, 1.0]))
+    np.testing.assert_allclose(_wrench(f, R_FEET), w, atol=0.05)
+    assert (f[:, 2] >= 1.0 - 1e-3).all()
+
+
+def test_qp_swing_feet_carry_no_force_and_friction_holds() -> None:
+    qp = BalanceQP(mu=0.5, f_min=1.0, f_max=150.0)
+    normal = np.array([-math.sin(0.3), 0.0, math.cos(0.3)])  # a 17° slope
+    w = np.array([3.0, 0.5, 41.2, 0.2, 0.4, 0.0])
+    for _ in range(5):  # warm start settles
+        f = qp.solve(R_FEET, w, (True, False, False, True), normal)
+    np.testing.assert_allclose(f[[1, 2]], 0.0, atol=1e-6)
+    for i in (0, 3):
+        fn = f[i] @ normal
+        ft = np.linalg.norm(f[i] - fn * normal)
+        assert fn >= 1.0 - 1e-2
+        assert ft <= 0.5 * math.sqrt(2.0) * fn + 1e-2  # pyramid inside the circumscribed cone
+
+
+def test_cycloid_ends_at_rest_with_apex() -> None:
+    p0, p1 = np.array([0.0, 0.0, 0.0]), np.array([0.2, 0.05, 0.02])
+    p, v = cycloid(p0, p1, 0.08, 0.0, 0.28)
+    np.testing.assert_allclose(p, p0, atol=1e-12)
+    np.testing.assert_allclose(v, 0.0, atol=1e-12)
+    p, v = cycloid(p0, p1, 0.08, 1.0 - 1e-12, 0.28)
+    np.testing.assert_allclose(p, p1, atol=1e-9)
+    np.testing.assert_allclose(v, 0.0, atol=1e-6)
+    p, _ = cycloid(p0, p1, 0.08, 0.5, 0.28)
+    assert p[2] == pytest.approx(0.01 + 0.08)
+    # past the end: probe down
+    p, v = cycloid(p0, p1, 0.08, 1.0, 0.28, late_s=0.1, probe_speed=0.3)
+    assert p[2] == pytest.approx(0.02 - 0.03) and v[2] == pytest.approx(-0.3)
+
+
+def test_cycloid_velocity_is_the_derivative() -> None:
+    p0, p1 = np.array([0.1, -0.1, 0.0]), np.array([0.3, 0.0, 0.05])
+    dur, h = 0.3, 1e-6
+    for s in (0.1, 0.37, 0.8):
+        pa, _ = cycloid(p0, p1, 0.08, s - h / dur, dur)
+        pb, _ = cycloid(p0, p1, 0.08, s + h / dur, dur)
+        _, v = cycloid(p0, p1, 0.08, s, dur)
+        np.testing.assert_allclose((pb - pa) / (2 * h), v, atol=1e-5)
+
+
+def test_schedule_alternates_diagonal_pairs() -> None:
+    sch = TrotSchedule(period=0.7, duty=0.6)
+    feet = np.zeros((4, 3))
+    sch.start(0.0, feet)
+    swings = []
+    t = 0.0
+    while t < 1.4:  # feet touch down exactly at the end of their nominal swing
+        contact = np.array([not leg.swing or sch.swing_fraction(i, t) >= 1.0
+                            for i, leg in enumerate(sch.legs)])
+        sch.update(t, feet, contact)
+        swings.append([leg.swing for leg in sch.legs])
+        t += 0.002
+    s = np.array(swings)
+    assert (s[:, 0] == s[:, 3]).all() and (s[:, 1] == s[:, 2]).all()  # FL+RR, FR+RL
+    assert not (s[:, 0] & s[:, 1]).any()  # never both pairs in the air
+    assert s[:, 1].any() and s[:, 0].any()
+
+
+def test_schedule_early_touchdown_ends_swing() -> None:
+    sch = TrotSchedule(period=0.7, duty=0.6)
+    feet = np.zeros((4, 3))
+    sch.start(0.0, feet)
+    sch.update(0.071, feet, np.zeros(4, dtype=bool))  # FR, RL lift at 0.07 s
+    assert sch.legs[1].swing
+    touched = sch.update(0.07 + 0.5 * sch.t_swing, feet, np.ones(4, dtype=bool))
+    assert touched == [] and sch.legs[1].swing  # too early (< 60 %) to count
+    touched = sch.update(0.07 + 0.7 * sch.t_swing, feet, np.ones(4, dtype=bool))
+    assert sorted(touched) == [1, 2] and not sch.legs[1].swing
+
+
+def test_plane_estimate_fits_slope() -> None:
+    pts = np.array([[0.2, 0.1, 0.0], [0.2, -0.1, 0.0], [-0.2, 0.1, 0.0], [-0.2, -0.1, 0.0]])
+    plane = PlaneEstimate(pts, tau=0.1)
+    slope = math.tan(math.radians(15))
+    for i in range(4):
+        p = pts[i].copy()
+        p[2] = slope * p[0]
+        plane.touchdown(i, p)
+    for _ in range(2000):
+        plane.step(0.002)
+    np.testing.assert_allclose(plane.coef, [slope, 0.0, 0.0], atol=1e-6)
+    assert plane.normal()[2] == pytest.approx(math.cos(math.radians(15)))
+
+
+def test_params_scale_with_robot() -> None:
+    _, laikago = build_world("laikago")
+    _, a1 = build_world("a1")
+    pl, pa = TrotParams().scaled(laikago), TrotParams().scaled(a1)
+    assert pa.kp_swing / pl.kp_swing == pytest.approx(a1.mass_kg / laikago.mass_kg)
+    assert pa.swing_height_m / pl.swing_height_m == pytest.approx(a1.leg_length_m / laikago.leg_length_m)
+    assert pa.period_s < pl.period_s
+    assert pl.height_m == pytest.approx(laikago.stand_height_m)
+
+
+def test_controller_stands_on_flat_ground() -> None:
+    model, info = build_world("laikago")
+    data = mujoco.MjData(model)
+    data.qpos[2] = info.stand_height_m + 0.01
+    data.qpos[3] = 1.0
+    data.qpos[7:] = info.stand_q
+    ctrl = TrotController(model, info, [(0.0, 0.0), (5.0, 0.0)])
+    while data.time < 0.95:
+        mujoco.mj_step1(model, data)
+        ctrl.compute(data)
+        mujoco.mj_step2(model, data)
+    assert data.qpos[2] == pytest.approx(info.stand_height_m, abs=0.02)
+    assert np.abs(data.qvel[0:3]).max() < 0.05
+    assert ctrl.contact.all()
+    np.testing.assert_allclose(ctrl.forces.sum(axis=0)[2], info.mass_kg * info.gravity, rtol=0.1)
+    assert np.isnan(ctrl.foot_v_des_b).all()  # all stance: no desired velocity
+    assert np.isfinite(ctrl.foot_p_des_b).all()
