@@ -136,12 +136,12 @@ class CostWeights(_In):
     cells known in no layer cost ``unknown``; a term whose layer a known cell lacks uses the mission-wide
     mean of that layer."""
 
-    length: Finite = Field(_DEFAULT_WEIGHTS.length, ge=0, description="per metre travelled")
-    cot: Finite = Field(_DEFAULT_WEIGHTS.cot, ge=0, description="× cost of transport (1)")
-    slip: Finite = Field(_DEFAULT_WEIGHTS.slip, ge=0, description="× slip rate (events per foothold)")
-    giim: Finite = Field(_DEFAULT_WEIGHTS.giim, ge=0, description="× GIA inclination margin (rad), subtracted")
-    giam: Finite = Field(_DEFAULT_WEIGHTS.giam, ge=0, description="× GIA acceleration margin (m/s²), subtracted")
-    unknown: Finite = Field(_DEFAULT_WEIGHTS.unknown, ge=0, description="cost per metre of an unknown cell")
+    length: Finite = Field(default=_DEFAULT_WEIGHTS.length, ge=0, description="per metre travelled")
+    cot: Finite = Field(default=_DEFAULT_WEIGHTS.cot, ge=0, description="× cost of transport (1)")
+    slip: Finite = Field(default=_DEFAULT_WEIGHTS.slip, ge=0, description="× slip rate (events per foothold)")
+    giim: Finite = Field(default=_DEFAULT_WEIGHTS.giim, ge=0, description="× GIA inclination margin (rad), subtracted")
+    giam: Finite = Field(default=_DEFAULT_WEIGHTS.giam, ge=0, description="× GIA acceleration margin (m/s²), subtracted")
+    unknown: Finite = Field(default=_DEFAULT_WEIGHTS.unknown, ge=0, description="cost per metre of an unknown cell")
 
     def weights(self) -> Weights:
         return Weights(**self.model_dump())
@@ -154,23 +154,23 @@ Width = Annotated[Finite, Field(gt=0, le=MAX_WIDTH_M, description="corridor widt
 class EvaluateRequest(_In):
     points: PathPoints = Field(description="polyline [[x, y], ...] in metres, at least 2 points")
     width: Width = 0.5
-    weights: CostWeights = Field(default_factory=CostWeights)
+    weights: CostWeights = Field(default_factory=lambda: CostWeights())
 
 
 class CompareRequest(_In):
     paths: dict[str, PathPoints] = Field(min_length=1, max_length=MAX_COMPARE_PATHS,
                                          description="name → polyline")
     width: Width = 0.5
-    weights: CostWeights = Field(default_factory=CostWeights)
+    weights: CostWeights = Field(default_factory=lambda: CostWeights())
 
 
 class PlanRequest(_In):
     start: XY
     goal: XY
-    weights: CostWeights = Field(default_factory=CostWeights)
-    width: Width = Field(0.5, description="corridor width (m) of the returned path's evaluation")
+    weights: CostWeights = Field(default_factory=lambda: CostWeights())
+    width: Width = Field(default=0.5, description="corridor width (m) of the returned path's evaluation")
     margin: Annotated[Finite, Field(ge=0, le=MAX_PLAN_MARGIN_M)] = Field(
-        2.0, description="metres of unknown ground added around the map bounds and both end points: "
+        default=2.0, description="metres of unknown ground added around the map bounds and both end points: "
                          "start/goal may lie off the map, the plan may leave it")
 
 

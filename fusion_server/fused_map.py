@@ -76,32 +76,29 @@ class DeltaColumns:
 
 
 def columns_of(messages: Iterable[_TileBase]) -> DeltaColumns:
-    """Columns of already-validated delta models (the single-message and test path)."""
-    cols = DeltaColumns()
-    parts: dict[str, dict[str, list[np.ndarray]]] = {}
-    for i, msg in enumerate(messages):
-        cols.agent.append(msg.agent)
-        cols.epoch.append(int(msg.epoch))
-        cols.tile.append((int(msg.tile[0]), int(msg.tile[1])))
-        cols.seq.append(int(msg.seq))
-        cols.t.append(float(msg.t))
-        layers: list[tuple[str, object, tuple[str, ...]]] = [
-            (name, layer, STATS_FIELDS) for name, layer in msg.layers.items()]
-        if msg.slip is not None:
-            layers.append((SLIP_LAYER, msg.slip, SLIP_FIELDS))
-        for name, layer, names in layers:
-            acc = parts.setdefault(name, {"k": [], "owner": [], **{f: [] for f in names}})
-            k = getattr(layer, "k")
-            acc["k"].append(k)
-            acc["owner"].append(np.full(k.shape[0], i, np.int64))
-            for f in names:
-                acc[f].append(getattr(layer, f))
-    for name, acc in parts.items():
+    """Columns of already-validated delta models (one list pass per field, one concatenate per array)."""
+    msgs = list(messages)
+    cols = DeltaColumns(
+        agent=[m.agent for m in msgs], epoch=[int(m.epoch) for m in msgs],
+        tile=[(int(m.tile[0]), int(m.tile[1])) for m in msgs], seq=[int(m.seq) for m in msgs],
+        t=[float(m.t) for m in msgs])
+    for name in (*STATS_LAYERS, SLIP_LAYER):
+        owners: list[int] = []
+        found: list[object] = []
+        for i, m in enumerate(msgs):
+            layer = m.slip if name == SLIP_LAYER else m.layers.get(name)
+            if layer is not None:
+                owners.append(i)
+                found.append(layer)
+        if not found:
+            continue
+        ks = [getattr(layer, "k") for layer in found]
+        lengths = np.fromiter((k.shape[0] for k in ks), np.int64, len(ks))
         names = SLIP_FIELDS if name == SLIP_LAYER else STATS_FIELDS
         cols.layers[name] = LayerColumns(
-            k=np.concatenate(acc["k"]).astype(np.int64),
-            owner=np.concatenate(acc["owner"]),
-            values={f: _as_internal(f, np.concatenate(acc[f])) for f in names},
+            k=np.concatenate(ks).astype(np.int64),
+            owner=np.repeat(np.asarray(owners, np.int64), lengths),
+            values={f: _as_internal(f, np.concatenate([getattr(layer, f) for layer in found])) for f in names},
         )
     return cols
 
@@ -111,31 +108,31 @@ def _as_internal(name: str, values: np.ndarray) -> np.ndarray:
     return values.astype(np.int64 if name in ("n", "footholds", "events") else np.float64)
 
 
-def _group(g: IntArray) -> tuple[IntArray, IntArray, IntArray | None]:
-    """Sort order of ``g``, the start of every run of equal values, and the run index per sorted
-    element (``None`` when every value is unique, the common case)."""
-    order = np.argsort(g, kind="stable")
-    gs = g[order]
-    flag = np.empty(gs.shape[0], dtype=bool)
-    flag[:1] = True
-    np.not_equal(gs[1:], gs[:-1], out=flag[1:])
-    starts = np.flatnonzero(flag)
-    if starts.shape[0] == gs.shape[0]:
-        return order, starts, None
-    return order, starts, np.cumsum(flag) - 1
-
-
-def _reduce_stats(v: dict[str, np.ndarray], starts: IntArray, run: IntArray | None) -> dict[str, np.ndarray]:
-    """Merge runs of CellStats entries (already sorted): parallel update in closed form."""
-    if run is None:
-        return v
-    n_s = v["n"]
-    n = np.add.reduceat(n_s, starts)
-    mean = np.add.reduceat(n_s * v["mean"], starts) / n
-    dev = v["mean"] - mean[run]
-    m2 = np.add.reduceat(v["m2"] + n_s * dev * dev, starts)
-    return {"n": n, "mean": mean, "m2": m2,
-            "min": np.minimum.reduceat(v["min"], starts), "max": np.maximum.reduceat(v["max"], starts)}
+def _accumulate(g: IntArray, values: dict[str, np.ndarray], size: int, slip: bool
+                ) -> tuple[IntArray, dict[str, np.ndarray]]:
+    """Merge entries that share a flat index ``g`` (0 <= g < size) with dense bincounts: the touched
+    indices (sorted) and one merged entry each. CellStats use the parallel update in closed form
+    (``mean = Σ n·mean / Σ n``, ``m2 = Σ m2 + Σ n·(mean - M)²``); slip counters add. O(entries + size),
+    no sort."""
+    if slip:
+        fh = np.bincount(g, weights=values["footholds"], minlength=size)
+        ev = np.bincount(g, weights=values["events"], minlength=size)
+        touched = np.flatnonzero((fh > 0) | (ev > 0) | (np.bincount(g, minlength=size) > 0))
+        return touched, {"footholds": fh[touched].astype(np.int64), "events": ev[touched].astype(np.int64)}
+    n_e = values["n"]
+    n = np.bincount(g, weights=n_e, minlength=size)
+    touched = np.flatnonzero(n)
+    n_t = n[touched]
+    mean_full = np.zeros(size)
+    mean_full[touched] = np.bincount(g, weights=n_e * values["mean"], minlength=size)[touched] / n_t
+    dev = values["mean"] - mean_full[g]
+    m2 = np.bincount(g, weights=values["m2"] + n_e * dev * dev, minlength=size)[touched]
+    vmin = np.full(size, np.inf)
+    vmax = np.full(size, -np.inf)
+    np.minimum.at(vmin, g, values["min"])
+    np.maximum.at(vmax, g, values["max"])
+    return touched, {"n": n_t.astype(np.int64), "mean": mean_full[touched], "m2": m2,
+                     "min": vmin[touched], "max": vmax[touched]}
 
 
 # ---- agents -------------------------------------------------------------------------------------
@@ -277,40 +274,36 @@ class MissionMap:
         for key in slots:
             self._dirty.add(key)
             self._changed.add((key[2], key[3]))
+        size = len(slots) * CELLS_PER_TILE
+        targets = [(self._contrib[key].data, self._fused[(key[2], key[3])]) for key in slots]
         for name, layer in cols.layers.items():
             elem_slot = slot_of[layer.owner]
             keep = elem_slot >= 0
-            if not keep.all():
-                elem_slot = elem_slot[keep]
-                k = layer.k[keep]
+            if keep.all():
+                values = layer.values
+                g = elem_slot * CELLS_PER_TILE + layer.k
+            else:
                 values = {f: v[keep] for f, v in layer.values.items()}
-            else:
-                k, values = layer.k, layer.values
-            if k.shape[0] == 0:
+                g = elem_slot[keep] * CELLS_PER_TILE + layer.k[keep]
+            if g.shape[0] == 0:
                 continue
-            order, starts, run = _group(elem_slot * CELLS_PER_TILE + k)
-            sorted_v = {f: v[order] for f, v in values.items()}
-            k_u = k[order][starts]
-            slot_u = elem_slot[order][starts]
-            if name == SLIP_LAYER:
-                agg = sorted_v if run is None else {f: np.add.reduceat(v, starts) for f, v in sorted_v.items()}
-            else:
-                agg = _reduce_stats(sorted_v, starts, run)
-            bounds = np.searchsorted(slot_u, np.arange(len(slots) + 1))
-            for s, key in enumerate(slots):
+            touched, agg = _accumulate(g, values, size, slip=name == SLIP_LAYER)
+            bounds = np.searchsorted(touched, np.arange(len(slots) + 1) * CELLS_PER_TILE)
+            k_all = touched % CELLS_PER_TILE
+            for s, (data, fused) in enumerate(targets):
                 lo, hi = int(bounds[s]), int(bounds[s + 1])
                 if lo == hi:
                     continue
-                idx = k_u[lo:hi]
-                part = {f: v[lo:hi] for f, v in agg.items()}
-                fused = self._fused[(key[2], key[3])]
-                data = self._contrib[key].data
+                idx = k_all[lo:hi]
                 if name == SLIP_LAYER:
-                    for target in (data, fused):
-                        target.footholds[idx] += part["footholds"]
-                        target.events[idx] += part["events"]
+                    fh, ev = agg["footholds"][lo:hi], agg["events"][lo:hi]
+                    data.footholds[idx] += fh
+                    data.events[idx] += ev
+                    fused.footholds[idx] += fh
+                    fused.events[idx] += ev
                 else:
-                    stats = CellStats(part["n"], part["mean"], part["m2"], part["min"], part["max"])
+                    stats = CellStats(agg["n"][lo:hi], agg["mean"][lo:hi], agg["m2"][lo:hi],
+                                      agg["min"][lo:hi], agg["max"][lo:hi])
                     data.stats[name].merge_at(idx, stats)
                     fused.stats[name].merge_at(idx, stats)
 

@@ -121,7 +121,7 @@ class ScoutRunner:
             "epoch": self.epoch,
             "sim_time_s": self.t,
             "distance_m": self.distance_m,
-            "mean_speed_mps": self.distance_m / self.t if self.t > 0 else 0.0,
+            "mean_speed_mps": self.distance_m / max(1e-9, self.t - self.scout.controller.p.stand_s),
             "fell": self.fallen,
             "reached_goal": bool(self.scout.reached_goal),
             "wall_s": wall,

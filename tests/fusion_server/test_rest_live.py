@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -49,7 +50,7 @@ def test_listener_is_removed_when_the_client_leaves(client: TestClient, app: Fas
     for _ in range(100):
         if app.state.live.clients() == 0:
             break
-        asyncio.run(asyncio.sleep(0.01))
+        time.sleep(0.01)
     assert app.state.live.clients() == 0
     registry.notify({"type": "tiles", "mission": "m1", "version": 99, "tiles": []})  # nobody to send to
 
