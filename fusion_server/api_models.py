@@ -28,6 +28,8 @@ MAX_SMOOTH_CELLS = 50.0
 """Largest Gaussian σ (cells) of a raster view."""
 MAX_PATH_POINTS = 10_000
 MAX_COMPARE_PATHS = 64
+MAX_COMPARE_POINTS = 4 * MAX_PATH_POINTS
+"""Points summed over the paths of one compare request."""
 MAX_WIDTH_M = 50.0
 MAX_PLAN_MARGIN_M = 100.0
 MAX_TRAIL_POINTS = 100_000
@@ -140,7 +142,7 @@ class CostWeights(_In):
     cot: Finite = Field(default=_DEFAULT_WEIGHTS.cot, ge=0, description="× cost of transport (1)")
     slip: Finite = Field(default=_DEFAULT_WEIGHTS.slip, ge=0, description="× slip rate (events per foothold)")
     giim: Finite = Field(default=_DEFAULT_WEIGHTS.giim, ge=0, description="× GIA inclination margin (rad), subtracted")
-    giam: Finite = Field(default=_DEFAULT_WEIGHTS.giam, ge=0, description="× GIA acceleration margin (m/s²), subtracted")
+    giam: Finite = Field(default=_DEFAULT_WEIGHTS.giam, ge=0, description="× GIA acceleration margin, subtracted")
     unknown: Finite = Field(default=_DEFAULT_WEIGHTS.unknown, ge=0, description="cost per metre of an unknown cell")
 
     def weights(self) -> Weights:
@@ -237,6 +239,7 @@ class AgentView(BaseModel):
     duplicated: int
     resynced: int
     gaps: int
+    counters: dict[str, int] = Field(description="the agent's own counters from its newest status")
 
 
 class AgentList(BaseModel):

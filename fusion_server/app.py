@@ -2,9 +2,10 @@
 
 ``create_app(settings, service)``: with no ``service`` it builds a
 :class:`~fusion_server.service.FusionService` from ``settings`` (which opens nothing yet) and the lifespan
-starts it (store, ingest, Zenoh session) and stops it at shutdown; a ``service`` passed in (tests, ``sim-fleet demo``) is used as is and its
-owner starts and stops it. Handlers find everything on ``app.state``: ``settings``, ``service``,
-``registry``, ``live`` (the WebSocket fan-out), ``http_errors``, ``prior_cache``.
+starts it (store, ingest, Zenoh session) and stops it at shutdown; a ``service`` passed in (tests,
+``sim-fleet demo``) is used as is and its owner starts and stops it. Handlers find everything on
+``app.state``: ``settings``, ``service``, ``registry``, ``live`` (the WebSocket fan-out), ``http_errors``,
+``prior_cache``.
 
 The dashboard (``web/`` at the repository top, beside this package) is served at ``/`` when
 ``web/index.html`` exists; otherwise ``/`` redirects to the API docs.

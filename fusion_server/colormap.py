@@ -62,10 +62,7 @@ def rgba(data: np.ndarray, vmin: float | None = None, vmax: float | None = None,
     lo, hi = value_range(arr, vmin, vmax)
     known = np.isfinite(arr)
     span = hi - lo
-    if span > 0:
-        scaled = (np.where(known, arr, lo) - lo) / span
-    else:
-        scaled = np.full(arr.shape, 0.5)
+    scaled = (np.where(known, arr, lo) - lo) / span if span > 0 else np.full(arr.shape, 0.5)
     idx = np.clip(np.round(scaled * (LUT_SIZE - 1)), 0, LUT_SIZE - 1).astype(np.intp)
     image = table[idx]
     image[~known] = 0  # transparent black

@@ -19,6 +19,7 @@ sends can stop this loop.
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import threading
 import time
@@ -27,10 +28,20 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from fusion_server.errors import RejectedMessage
-from fusion_server.fused_map import ApplyResult, MissionMap, columns_of
+import msgpack
+import numpy as np
+
+from fusion_server.fused_map import (
+    SLIP_FIELDS,
+    STATS_FIELDS,
+    ApplyResult,
+    DeltaColumns,
+    LayerColumns,
+    MissionMap,
+)
 from fusion_server.registry import Registry
 from fusion_server.settings import FusionSettings
-from schemas import codec, keys
+from schemas import codec, keys, limits
 from schemas.errors import WireError
 from schemas.messages import AgentStatus, TileDelta, TileState, _TileBase
 
@@ -56,6 +67,146 @@ class BatchOutcome:
     resync: set[tuple[str, str, int, int]] = field(default_factory=set)
     applied: int = 0
     rejected: int = 0
+
+
+# ---- the hot path: deltas straight from msgpack into columns ---------------------------------------
+#
+# ``codec.decode`` builds pydantic models (tens of µs a delta); at tens of thousands of deltas per
+# second that alone would exceed the budget. A well-formed delta is therefore read here straight into
+# batch columns, with exactly the codec's checks, the array ones vectorised over the whole batch. The
+# fast path only ever *accepts*: a delta it has any doubt about (wrong type, odd field, a bad value
+# found by the batch checks) goes through ``codec.decode`` instead, which accepts it or raises the
+# canonical WireError. So what is accepted is a subset of what the codec accepts, with the same values
+# (tests/fusion_server/test_ingest.py checks both directions on mutated payloads).
+
+_ALLOWED = frozenset({"v", "kind", "mission", "agent", "epoch", "tile", "res", "T", "seq", "t",
+                      "gia_support", "layers"})
+_REQUIRED = frozenset({"v", "kind", "mission", "agent", "epoch", "tile", "res", "seq", "t"})
+_STATS_BYTES = {"k": 2, "n": 4, "mean": 8, "m2": 8, "min": 4, "max": 4}
+_SLIP_BYTES = {"k": 2, "footholds": 4, "events": 4}
+_STATS_KEYS = frozenset(_STATS_BYTES)
+_SLIP_KEYS = frozenset(_SLIP_BYTES)
+_WIRE_DTYPES = {"k": "<u2", "n": "<u4", "mean": "<f8", "m2": "<f8", "min": "<f4", "max": "<f4",
+                "footholds": "<u4", "events": "<u4"}
+_INTERNAL = {"n": np.int64, "footholds": np.int64, "events": np.int64}
+
+
+@dataclass
+class WireDelta:
+    """One delta of a run: header fields and, per layer, its field buffers in wire dtypes."""
+
+    key: str
+    payload: bytes
+    agent: str
+    epoch: int
+    tile: tuple[int, int]
+    seq: int
+    t: float
+    layers: dict[str, dict[str, Any]]
+    sizes: dict[str, int]
+    checked: bool
+    """True when the codec built it (arrays already validated)."""
+
+
+def fast_delta(key: str, payload: bytes, parsed: keys.ParsedKey, res_m: float, gia: str) -> WireDelta | None:
+    """A delta that passes every header and size check of the codec and the ingest, else None."""
+    if len(payload) > limits.MAX_TILE_BYTES or parsed.kind != "delta" or parsed.tile is None:
+        return None
+    try:
+        body = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
+    except Exception:
+        return None
+    if type(body) is not dict or not (body.keys() <= _ALLOWED and body.keys() >= _REQUIRED):
+        return None
+    v, epoch, seq, tile, res, t = body["v"], body["epoch"], body["seq"], body["tile"], body["res"], body["t"]
+    if (type(v) is not int or v != limits.SCHEMA_VERSION or body["kind"] != "tile_delta"
+            or body["mission"] != parsed.mission or body["agent"] != parsed.agent  # key ids are valid ids
+            or type(body["mission"]) is not str or type(body["agent"]) is not str or body["agent"] == "fused"
+            or type(epoch) is not int or not 0 <= epoch <= _MAX_DB_INT
+            or type(seq) is not int or not 1 <= seq <= _MAX_DB_INT
+            or type(tile) is not list or len(tile) != 2 or type(tile[0]) is not int or type(tile[1]) is not int
+            or (tile[0], tile[1]) != parsed.tile
+            or abs(tile[0]) > limits.MAX_TILE_COORD or abs(tile[1]) > limits.MAX_TILE_COORD
+            or type(res) is not float or res != res_m
+            or type(t) is not float or not math.isfinite(t)):
+        return None
+    big_t = body.get("T", 32)
+    if type(big_t) is not int or big_t != 32 or body.get("gia_support", "stride") != gia:
+        return None
+    layers = body.get("layers", {})
+    if type(layers) is not dict:
+        return None
+    sizes: dict[str, int] = {}
+    for name, raw in layers.items():
+        if type(raw) is not dict:
+            return None
+        if name == limits.SLIP_LAYER:
+            widths, names = _SLIP_BYTES, _SLIP_KEYS
+        elif name in limits.STATS_LAYERS:
+            widths, names = _STATS_BYTES, _STATS_KEYS
+        else:
+            return None
+        if raw.keys() != names:
+            return None
+        k = raw["k"]
+        if type(k) is not bytes or len(k) & 1:
+            return None
+        size = len(k) >> 1
+        if not 1 <= size <= limits.MAX_CELLS_PER_LAYER:
+            return None
+        for field_name, width in widths.items():
+            value = raw[field_name]
+            if type(value) is not bytes or len(value) != width * size:
+                return None
+        sizes[name] = size
+    return WireDelta(key, payload, parsed.agent or "", epoch, parsed.tile, seq, t, layers, sizes, False)
+
+
+def wire_of_model(key: str, payload: bytes, d: TileDelta) -> WireDelta:
+    """A codec-validated delta in the same form (its arrays are in wire dtypes already)."""
+    layers: dict[str, dict[str, Any]] = {}
+    sizes: dict[str, int] = {}
+    for name, layer in d.layers.items():
+        layers[name] = {f: np.ascontiguousarray(getattr(layer, f)) for f in _STATS_BYTES}
+        sizes[name] = int(layer.k.shape[0])
+    if d.slip is not None:
+        layers[limits.SLIP_LAYER] = {f: np.ascontiguousarray(getattr(d.slip, f)) for f in _SLIP_BYTES}
+        sizes[limits.SLIP_LAYER] = int(d.slip.k.shape[0])
+    return WireDelta(key, payload, d.agent, int(d.epoch), (int(d.tile[0]), int(d.tile[1])), int(d.seq),
+                     float(d.t), layers, sizes, True)
+
+
+def build_columns(run: list[WireDelta]) -> tuple[DeltaColumns, set[int]]:
+    """Columns of a run, and the indices of unchecked deltas whose arrays break the wire rules
+    (k not strictly increasing or >= 1024, n < 1, non-finite floats): those must not be merged."""
+    cols = DeltaColumns(agent=[d.agent for d in run], epoch=[d.epoch for d in run],
+                        tile=[d.tile for d in run], seq=[d.seq for d in run], t=[d.t for d in run])
+    bad: set[int] = set()
+    for name in (*limits.STATS_LAYERS, limits.SLIP_LAYER):
+        members = [i for i, d in enumerate(run) if name in d.layers]
+        if not members:
+            continue
+        lengths = np.fromiter((run[i].sizes[name] for i in members), np.int64, len(members))
+        owner = np.repeat(np.asarray(members, np.int64), lengths)
+        names = ("k", *SLIP_FIELDS) if name == limits.SLIP_LAYER else ("k", *STATS_FIELDS)
+        wire = {f: np.frombuffer(b"".join([run[i].layers[name][f] for i in members]), _WIRE_DTYPES[f])
+                for f in names}
+        k = wire["k"].astype(np.int64)
+        starts = np.zeros(k.shape[0], dtype=bool)
+        starts[np.cumsum(lengths[:-1])] = True
+        starts[0] = True
+        wrong = k >= limits.MAX_CELLS_PER_LAYER
+        wrong[1:] |= (k[1:] <= k[:-1]) & ~starts[1:]
+        if name != limits.SLIP_LAYER:
+            wrong |= wire["n"] == 0
+            for f in ("mean", "m2", "min", "max"):
+                wrong |= ~np.isfinite(wire[f])
+        if wrong.any():
+            bad.update(int(i) for i in np.unique(owner[wrong]) if not run[int(i)].checked)
+        cols.layers[name] = LayerColumns(
+            k=k, owner=owner,
+            values={f: wire[f].astype(_INTERNAL.get(f, np.float64)) for f in names if f != "k"})
+    return cols, bad
 
 
 class Ingest:
@@ -166,7 +317,7 @@ class Ingest:
         """Decode, validate and merge one batch; then publish, notify and ask for resyncs."""
         out = BatchOutcome()
         counters = self.registry.counters
-        runs: dict[str, list[TileDelta]] = {}
+        runs: dict[str, list[WireDelta]] = {}
         statuses: list[AgentStatus] = []
         gaps: list[tuple[str, str, int, int]] = []
         now = time.time()
@@ -177,13 +328,13 @@ class Ingest:
                 try:
                     if kind == "delta":
                         counters["deltas_received"] += 1
-                        d = self._checked_tile(key, payload, TileDelta, "delta")
-                        runs.setdefault(d.mission, []).append(d)
+                        parsed = keys.parse(key)
+                        runs.setdefault(parsed.mission, []).append(self._wire_delta(key, payload, parsed))
                     elif kind == "state":
                         counters["resync_replies"] += 1
                         s = self._checked_tile(key, payload, TileState, "state")
                         mm = self._mission_for(s)
-                        self._flush_run(mm, runs.pop(s.mission, []), gaps, out)
+                        self._flush_run(mm, runs.pop(s.mission, []), gaps, out, now)
                         touched.add(mm.mission)
                         if mm.merge_state(s):
                             counters["resync_applied"] += 1
@@ -199,15 +350,10 @@ class Ingest:
                     else:
                         raise RejectedMessage("kind", f"unknown queue item kind {kind!r}")
                 except (WireError, RejectedMessage, keys.KeyExprError) as err:
-                    out.rejected += 1
-                    reason = getattr(err, "reason", "invalid")
-                    message = getattr(err, "message", str(err))
-                    letter = self.registry.add_dead_letter(
-                        reason, key, payload, str(message), self.settings.dead_letter_head_bytes, now)
-                    self.pending_dead.append(letter)
+                    self._reject(key, payload, err, now, out)
             for mission, run in runs.items():
                 mm = self.registry.mission(mission) or self._create(mission)
-                self._flush_run(mm, run, gaps, out)
+                self._flush_run(mm, run, gaps, out, now)
                 touched.add(mission)
             for status in statuses:
                 self._take_status(status, now, out)
@@ -221,6 +367,25 @@ class Ingest:
                 out.resync.add((m, a, tx, ty))
         self._after_batch(out)
         return out
+
+    def _reject(self, key: str, payload: bytes, err: Exception, now: float, out: BatchOutcome) -> None:
+        out.rejected += 1
+        reason = getattr(err, "reason", "invalid")
+        message = getattr(err, "message", str(err))
+        letter = self.registry.add_dead_letter(
+            reason, key, payload, str(message), self.settings.dead_letter_head_bytes, now)
+        self.pending_dead.append(letter)
+
+    def _wire_delta(self, key: str, payload: bytes, parsed: keys.ParsedKey) -> WireDelta:
+        """The fast path when it applies, else the codec (which accepts it or raises why not)."""
+        mm = self.registry.mission(parsed.mission)
+        res_m = mm.res_m if mm is not None else self.registry.default_res_m
+        gia = mm.gia_support if mm is not None else self.registry.default_gia_support
+        fast = fast_delta(key, payload, parsed, res_m, gia)
+        if fast is not None:
+            return fast
+        self.registry.counters["deltas_slow_path"] += 1
+        return wire_of_model(key, payload, self._checked_tile(key, payload, TileDelta, "delta"))
 
     def _after_batch(self, out: BatchOutcome) -> None:
         for mission, (version, tiles) in out.updates.items():
@@ -280,13 +445,29 @@ class Ingest:
     def _mission_for(self, msg: _TileBase) -> MissionMap:
         return self.registry.mission(msg.mission) or self._create(msg.mission)
 
-    def _flush_run(self, mm: MissionMap, run: list[TileDelta], gaps: list[tuple[str, str, int, int]],
-                   out: BatchOutcome) -> None:
+    def _flush_run(self, mm: MissionMap, run: list[WireDelta], gaps: list[tuple[str, str, int, int]],
+                   out: BatchOutcome, now: float) -> None:
         if not run:
             return
         counters = self.registry.counters
-        results = mm.merge_columns(columns_of(run))
-        now = time.time()
+        cols, bad = build_columns(run)
+        if bad:  # the codec decides about those: a WireError (dead letter) or, if valid, a model
+            kept: list[WireDelta] = []
+            for i, d in enumerate(run):
+                if i not in bad:
+                    kept.append(d)
+                    continue
+                counters["deltas_slow_path"] += 1
+                try:
+                    kept.append(wire_of_model(d.key, d.payload,
+                                              self._checked_tile(d.key, d.payload, TileDelta, "delta")))
+                except (WireError, RejectedMessage, keys.KeyExprError) as err:
+                    self._reject(d.key, d.payload, err, now, out)
+            run = kept
+            if not run:
+                return
+            cols, _ = build_columns(run)
+        results = mm.merge_columns(cols)
         for d, result in zip(run, results):
             if result is ApplyResult.APPLIED:
                 counters["deltas_applied"] += 1
@@ -295,7 +476,7 @@ class Ingest:
                 counters["deltas_duplicate"] += 1
             else:
                 counters["deltas_gap"] += 1
-                gaps.append((d.mission, d.agent, int(d.tile[0]), int(d.tile[1])))
+                gaps.append((mm.mission, d.agent, d.tile[0], d.tile[1]))
         for agent in {d.agent for d in run}:
             mm.agent(agent).last_seen = now
 

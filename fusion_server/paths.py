@@ -25,6 +25,7 @@ Definitions (DESIGN.md, REST section), and the choices made where it is silent:
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -240,7 +241,7 @@ def corridor_cells(pts: np.ndarray, width_m: float, res_m: float) -> tuple[np.nd
     half = width_m / 2
     cells_x: list[np.ndarray] = []
     cells_y: list[np.ndarray] = []
-    for a, b in zip(pts[:-1], pts[1:], strict=True):
+    for a, b in itertools.pairwise(pts):
         bbox = (min(a[0], b[0]) - half, min(a[1], b[1]) - half, max(a[0], b[0]) + half, max(a[1], b[1]) + half)
         ix0, iy0, nx, ny = raster_window(bbox, res_m)
         if nx * ny > MAX_SEGMENT_CELLS:
@@ -426,6 +427,9 @@ def plan(
     gx, gy = math.floor(goal[0] / res_m) - ix0, math.floor(goal[1] / res_m) - iy0
     if not (0 <= sx < nx and 0 <= sy < ny and 0 <= gx < nx and 0 <= gy < ny):
         raise PathInputError("start and goal must lie inside the planning region")
+    if (sx, sy) == (gx, gy):  # one cell: the straight segment is the cheapest path
+        return PlanResult(points=[(float(start[0]), float(start[1])), (float(goal[0]), float(goal[1]))],
+                          grid_cells=nx * ny)
     cost = _cost_window(get_tile, ix0, iy0, nx, ny, weights, prior)
     index = np.arange(nx * ny).reshape(ny, nx)
     rows: list[np.ndarray] = []

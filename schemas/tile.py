@@ -31,7 +31,8 @@ class TileData:
     events: npt.NDArray[np.int64] = field(default_factory=lambda: np.zeros(CELLS_PER_TILE, np.int64))
 
     def copy(self) -> TileData:
-        return TileData({k: v.copy() for k, v in self.stats.items()}, self.footholds.copy(), self.events.copy())
+        stats = {name: layer.copy() for name, layer in self.stats.items()}
+        return TileData(stats, self.footholds.copy(), self.events.copy())
 
     # ---- merging --------------------------------------------------------------------------------
 
@@ -62,7 +63,9 @@ class TileData:
     # ---- read-outs ------------------------------------------------------------------------------
 
     def is_empty(self) -> bool:
-        return not (any(bool(s.n.any()) for s in self.stats.values()) or self.footholds.any() or self.events.any())
+        return not (
+            any(bool(s.n.any()) for s in self.stats.values()) or self.footholds.any() or self.events.any()
+        )
 
     def known(self) -> npt.NDArray[np.bool_]:
         """Cells known in any layer."""

@@ -122,7 +122,8 @@ class TrotController:
                          info.dof_adr[:, None, :])
         self._bias_idx = info.dof_adr
         self._act = info.act_ids.ravel()
-        self._tau_max = info.tau_max
+        self._tau_max = info.tau_max.copy()
+        self._tau_min = -info.tau_max
         self._touch = info.sensor_adr["FL_touch"]
         self._nominal_b = info.foot_stand_b.copy()
         self.foot_p_des_b = np.full((4, 3), np.nan)
@@ -291,6 +292,7 @@ class TrotController:
         jl = jac[self._leg_idx]  # (4, 3, 3): foot rows x leg dofs
         tau = (jl.transpose(0, 2, 1) @ cmd[:, :, None])[:, :, 0]
         tau += bias_mask * data.qfrc_bias[self._bias_idx]
-        np.clip(tau, -self._tau_max, self._tau_max, out=tau)
+        np.minimum(tau, self._tau_max, out=tau)
+        np.maximum(tau, self._tau_min, out=tau)
         self.tau = tau
         data.ctrl[self._act] = tau.ravel()

@@ -7,6 +7,7 @@ stance until its scheduled lift-off, swings for ``(1 - duty) * period``; an earl
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -100,6 +101,6 @@ class PlaneEstimate:
         return float(a * x + b * y + c)
 
     def normal(self) -> np.ndarray:
-        a, b, _ = self.coef
-        n = np.array([-a, -b, 1.0])
-        return n / np.linalg.norm(n)
+        a, b = float(self.coef[0]), float(self.coef[1])
+        k = 1.0 / math.sqrt(a * a + b * b + 1.0)
+        return np.array([-a * k, -b * k, k])

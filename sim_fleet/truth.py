@@ -31,7 +31,6 @@ CONE_USAGE = 0.95  # share of the friction cone that counts as slipping
 SLIP_SPEED_MPS = 0.05  # contact-point tangential speed that counts as slipping
 SLIP_MIN_S = 0.02  # the condition must hold this long
 STANCE_EDGE_S = 0.02  # ignored at both ends of a stance
-_FEET_IDX = np.arange(4)
 
 
 @dataclass
@@ -92,74 +91,98 @@ class TruthProbe:
                 welded.add(b)
         self.is_trunk = np.isin(model.geom_bodyid, sorted(welded))
         self.root_body = int(model.body_rootid[info.base_body])
+        self._foot_of_geom: list[int] = self.foot_of_geom.tolist()
+        self._is_trunk: list[bool] = self.is_trunk.tolist()
+        self._foot_bodies: list[int] = info.foot_bodies.tolist()
         self._stance_t0 = [math.nan] * 4  # s, start of the current stance
         self._cond_t0 = [math.nan] * 4  # s, start of the current slip condition
 
     def measure(self, data: mujoco.MjData, out: TruthBatch, k: int, t: float) -> None:
         """Fill the contact fields of row k of ``out`` from ``data`` (after mj_step2; t: the state's
-        time, i.e. ``data.time`` before the step advanced it)."""
+        time, i.e. ``data.time`` before the step advanced it).
+
+        Plain-float Python over the few contacts: faster than numpy for 1-8 contacts."""
         out.t[k] = t
         ncon = data.ncon
-        fn = out.normal_force[k]
-        fn[:] = 0.0
-        inc = out.in_contact[k]
-        inc[:] = False
-        out.trunk_contact[k] = False
+        trunk = False
+        # per foot accumulators: fn, force xyz, fn-weighted pos xyz, normal xyz, mu
+        acc = [[0.0] * 11 for _ in range(4)]
         if ncon:
             con = data.contact
-            geoms = con.geom[:ncon]
-            out.trunk_contact[k] = bool(self.is_trunk[geoms].any())
-            f1 = self.foot_of_geom[geoms[:, 0]]
-            f2 = self.foot_of_geom[geoms[:, 1]]
-            idx = np.nonzero(((f1 >= 0) | (f2 >= 0)) & (con.efc_address[:ncon] >= 0))[0]
-            if idx.size:
-                self._measure_feet(data, out, k, con, idx, f1[idx], f2[idx])
+            fog, trk = self._foot_of_geom, self._is_trunk
+            geoms = con.geom[:ncon].tolist()
+            adrs = con.efc_address[:ncon].tolist()
+            efc = data.efc_force
+            frames = con.frame[:ncon]
+            for c in range(ncon):
+                g1, g2 = geoms[c]
+                if trk[g1] or trk[g2]:
+                    trunk = True
+                i = fog[g2]
+                sign = 1.0
+                if i < 0:
+                    i = fog[g1]
+                    sign = -1.0
+                a = adrs[c]
+                if i < 0 or a < 0:
+                    continue
+                f0, f1, f2, f3 = efc[a:a + 4].tolist()
+                mu1, mu2 = con.friction[c, 0:2].tolist()
+                fn = f0 + f1 + f2 + f3  # pyramidal cone, condim 3
+                t1 = (f0 - f1) * mu1
+                t2 = (f2 - f3) * mu2
+                nx, ny, nz, ax, ay, az, bx, by, bz = frames[c].tolist()
+                px, py, pz = con.pos[c].tolist()
+                s = acc[i]
+                s[0] += fn
+                s[1] += sign * (fn * nx + t1 * ax + t2 * bx)
+                s[2] += sign * (fn * ny + t1 * ay + t2 * by)
+                s[3] += sign * (fn * nz + t1 * az + t2 * bz)
+                s[4] += fn * px
+                s[5] += fn * py
+                s[6] += fn * pz
+                s[7] += sign * fn * nx
+                s[8] += sign * fn * ny
+                s[9] += sign * fn * nz
+                s[10] += fn * mu1
+        out.trunk_contact[k] = trunk
+        fn_row = out.normal_force[k]
+        inc = out.in_contact[k]
+        usage_row = out.cone_usage[k]
+        speed_row = out.slip_speed[k]
+        com = None
+        for i in range(4):
+            s = acc[i]
+            fn = s[0]
+            fn_row[i] = fn
+            out.force[k, i] = s[1:4]
+            inc[i] = fn > CONTACT_N
+            if fn <= 0.0:
+                usage_row[i] = 0.0
+                speed_row[i] = 0.0
+                out.contact_p[k, i] = math.nan
+                out.contact_n[k, i] = math.nan
+                continue
+            px, py, pz = s[4] / fn, s[5] / fn, s[6] / fn
+            nx, ny, nz = s[7], s[8], s[9]
+            nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+            nx, ny, nz = nx / nn, ny / nn, nz / nn
+            fx, fy, fz = s[1], s[2], s[3]
+            fdn = fx * nx + fy * ny + fz * nz
+            ft = math.sqrt(max(0.0, fx * fx + fy * fy + fz * fz - fdn * fdn))
+            usage_row[i] = ft / max(s[10], 1e-12)  # s[10] = mu * fn
+            if com is None:
+                com = data.subtree_com[self.root_body].tolist()
+            wx, wy, wz, vx, vy, vz = data.cvel[self._foot_bodies[i]].tolist()
+            rx, ry, rz = px - com[0], py - com[1], pz - com[2]
+            vx += wy * rz - wz * ry
+            vy += wz * rx - wx * rz
+            vz += wx * ry - wy * rx
+            vdn = vx * nx + vy * ny + vz * nz
+            speed_row[i] = math.sqrt(max(0.0, vx * vx + vy * vy + vz * vz - vdn * vdn))
+            out.contact_p[k, i] = (px, py, pz)
+            out.contact_n[k, i] = (nx, ny, nz)
         self._causal(out, k, t)
-
-    def _measure_feet(self, data: mujoco.MjData, out: TruthBatch, k: int, con: object,
-                      idx: np.ndarray, f1: np.ndarray, f2: np.ndarray) -> None:
-        # pyramidal cone, condim 3 (the foot geoms' condim): 4 edge forces per contact
-        adr = con.efc_address[idx]  # type: ignore[attr-defined]
-        pyr = data.efc_force[adr[:, None] + np.arange(4)]
-        fric = con.friction[idx]  # type: ignore[attr-defined]
-        fc = np.empty((idx.size, 3))
-        fc[:, 0] = pyr.sum(axis=1)
-        fc[:, 1] = (pyr[:, 0] - pyr[:, 1]) * fric[:, 0]
-        fc[:, 2] = (pyr[:, 2] - pyr[:, 3]) * fric[:, 1]
-        frame = con.frame[idx].reshape(-1, 3, 3)  # type: ignore[attr-defined]
-        on2 = f2 >= 0
-        sign = np.where(on2, 1.0, -1.0)  # foot is geom2: force on it is +, geom1: -
-        foot = np.where(on2, f2, f1)
-        onehot = (foot[None, :] == _FEET_IDX[:, None]).astype(float)  # (4, k)
-        w = fc[:, 0]
-        ow = onehot * w[None, :]
-        fn = ow.sum(axis=1)  # (4,)
-        f_world = (frame * fc[:, :, None]).sum(axis=1) * sign[:, None]  # (k, 3)
-        force = onehot @ f_world
-        has = fn > 0.0
-        safe = np.where(has, fn, 1.0)
-        p = (ow @ con.pos[idx]) / safe[:, None]  # type: ignore[attr-defined]
-        n = ow @ (frame[:, 0, :] * sign[:, None])
-        n /= np.maximum(np.linalg.norm(n, axis=1), 1e-12)[:, None]
-        mu = (ow @ fric[:, 0]) / safe
-        f_t = force - (force * n).sum(axis=1)[:, None] * n
-        usage = np.linalg.norm(f_t, axis=1) / np.maximum(mu * safe, 1e-12)
-        cv = data.cvel[self.info.foot_bodies]  # [ang, lin] about the root subtree CoM
-        r = p - data.subtree_com[self.root_body]
-        ang = cv[:, 0:3]
-        v = cv[:, 3:6] + np.column_stack((ang[:, 1] * r[:, 2] - ang[:, 2] * r[:, 1],
-                                          ang[:, 2] * r[:, 0] - ang[:, 0] * r[:, 2],
-                                          ang[:, 0] * r[:, 1] - ang[:, 1] * r[:, 0]))
-        v_t = v - (v * n).sum(axis=1)[:, None] * n
-        speed = np.linalg.norm(v_t, axis=1)
-        out.normal_force[k] = fn
-        out.force[k] = force
-        out.cone_usage[k] = np.where(has, usage, 0.0)
-        out.slip_speed[k] = np.where(has, speed, 0.0)
-        nan = np.nan
-        out.contact_p[k] = np.where(has[:, None], p, nan)
-        out.contact_n[k] = np.where(has[:, None], n, nan)
-        out.in_contact[k] = fn > CONTACT_N
 
     def _causal(self, out: TruthBatch, k: int, t: float) -> None:
         inc = out.in_contact[k]

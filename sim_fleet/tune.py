@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from collections.abc import Sequence
 
 from sim_fleet.scout import SimScout
@@ -30,11 +31,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     route = terrain.route(args.route)
     scout = SimScout(robot=args.robot, terrain=terrain, route=route, speed_mps=args.speed,
                      control_hz=args.hz, seed=args.seed)
+    cpu0 = time.process_time()
     res = scout.run(args.duration, stop_at_goal=not args.no_stop)
+    cpu = time.process_time() - cpu0
     out = {"robot": args.robot, "terrain": args.terrain, "route": args.route, "seed": args.seed,
            "route_m": round(scout.route_length_m, 2), "distance_m": round(res.distance_m, 3),
            "mean_speed": round(res.mean_speed_mps, 4), "fell": res.fell, "goal": res.reached_goal,
            "sim_s": round(res.sim_time_s, 2), "rtf": round(res.real_time_factor, 2),
+           "cpu_rtf": round(res.sim_time_s / cpu, 2) if cpu > 0 else None,
            "xy": [round(float(v), 2) for v in scout.data.qpos[0:2]]}
     print(json.dumps(out) if args.json else "  ".join(f"{k}={v}" for k, v in out.items()))
     return 0

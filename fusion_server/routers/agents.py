@@ -29,6 +29,7 @@ def view(info: AgentInfo, now: float, trail_max: int) -> AgentView:
         twist={"v": list(info.twist.v), "w": list(info.twist.w)} if info.twist is not None else None,
         trail=[[t, x, y] for t, x, y in trail],
         applied=info.applied, duplicated=info.duplicated, resynced=info.resynced, gaps=info.gaps,
+        counters=dict(getattr(info, "counters", {})),
     )
 
 

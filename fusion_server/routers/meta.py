@@ -9,10 +9,13 @@ Metric families (all prefixed ``scoutmap_``)::
     agent_deltas_total{mission, agent, outcome}                 applied / duplicated / resynced / gaps
     http_errors_total{status}                                   4xx/5xx answers of this app
     live_clients, live_events_total{counter}                    WebSocket fan-out
+    ingest_queue_depth, ingest_queue_capacity, contributions,
+    tiles                                                       FusionService.gauges()
 """
 
 from __future__ import annotations
 
+import re
 import time
 from collections.abc import Iterable
 from importlib import metadata
@@ -40,6 +43,10 @@ def health(request: Request, registry: RegistryDep) -> Health:
         missions = len(registry.missions)
     return Health(missions=missions, uptime_s=time.monotonic() - request.app.state.started_monotonic,
                   version=_version())
+
+
+def _metric_name(name: str) -> str:
+    return re.sub(r"[^a-zA-Z0-9_]", "_", name)
 
 
 def _escape(value: str) -> str:
@@ -117,6 +124,11 @@ def metrics(request: Request, registry: RegistryDep) -> PlainTextResponse:
     f.declare("scoutmap_http_errors_total", "counter", "error answers of the REST API by status")
     for status in sorted(state.http_errors):
         f.add("scoutmap_http_errors_total", "counter", "", state.http_errors[status], status=status)
+    gauges = getattr(state.service, "gauges", None)
+    if callable(gauges):
+        for name, value in sorted(gauges().items()):
+            if name not in ("missions", "uptime_s") and isinstance(value, int | float):
+                f.add(f"scoutmap_{_metric_name(name)}", "gauge", f"fusion service level {name}", value)
     live = state.live
     f.add("scoutmap_live_clients", "gauge", "open WebSocket connections", live.clients())
     f.declare("scoutmap_live_events_total", "counter", "WebSocket fan-out counters")

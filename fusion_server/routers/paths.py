@@ -6,6 +6,7 @@ from fastapi import APIRouter, Request
 
 from fusion_server import paths
 from fusion_server.api_models import (
+    MAX_COMPARE_POINTS,
     MAX_PATH_POINTS,
     CompareRequest,
     CompareResponse,
@@ -16,6 +17,7 @@ from fusion_server.api_models import (
     PlanResponse,
     RankedEvaluation,
 )
+from fusion_server.errors import RequestError
 from fusion_server.routers import MissionDep, RegistryDep, prior_of, tile_getter
 
 router = APIRouter(prefix="/api/v1/missions/{m}/paths", tags=["paths"])
@@ -40,6 +42,9 @@ def evaluate(body: EvaluateRequest, mm: MissionDep, registry: RegistryDep, reque
 @router.post("/compare", response_model=CompareResponse, responses=ERRORS,
              summary="evaluate several polylines, ranked by cost (cheapest first)")
 def compare(body: CompareRequest, mm: MissionDep, registry: RegistryDep, request: Request) -> CompareResponse:
+    total = sum(len(pts) for pts in body.paths.values())
+    if total > MAX_COMPARE_POINTS:
+        raise RequestError(f"{total} points over all paths exceed the limit of {MAX_COMPARE_POINTS}")
     prior = prior_of(request, registry, mm)
     get_tile = tile_getter(registry, mm)
     weights = body.weights.weights()

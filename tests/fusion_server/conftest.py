@@ -109,7 +109,8 @@ def apply(registry: Registry, mission: str, res_m: float, deltas: list[TileDelta
 
 def status(mission: str, agent: str, x: float, y: float, t: float, epoch: int = 1) -> AgentStatus:
     return AgentStatus(mission=mission, agent=agent, epoch=epoch, t=t, robot="laikago",
-                       pose=Pose(p=(x, y, 0.4), q=(0.0, 0.0, 0.0, 1.0)), twist=Twist(v=(0.5, 0.0, 0.0), w=(0.0, 0.0, 0.0)),
+                       pose=Pose(p=(x, y, 0.4), q=(0.0, 0.0, 0.0, 1.0)),
+                       twist=Twist(v=(0.5, 0.0, 0.0), w=(0.0, 0.0, 0.0)),
                        counters={"frames": 10})
 
 

@@ -232,3 +232,111 @@ def test_full_queue_drops_and_counts() -> None:
     accepted = [ingest.offer("delta", KEY, b"x") for _ in range(20)]
     assert accepted.count(False) == 4
     assert registry.counters["queue_dropped"] == 4 and registry.counters["queue_dropped_delta"] == 4
+
+
+# ---- the fast path accepts exactly what the codec accepts ---------------------------------------
+
+def _oracle(key: str, payload: bytes) -> str:
+    """What the codec (plus the ingest's key/mission checks) says: "ok" or the reject reason."""
+    try:
+        d = codec.decode_as(payload, TileDelta)
+    except Exception as err:  # WireError
+        return getattr(err, "reason", "invalid")
+    parsed = keys.parse(key)
+    if (d.mission, d.agent, tuple(d.tile)) != (parsed.mission, parsed.agent, parsed.tile):
+        return "mismatch"
+    if d.epoch > 2**63 - 1 or d.seq > 2**63 - 1:  # the store's INTEGER range: the ingest's own limit
+        return "limit"
+    if d.res != RES or d.gia_support != "stride":
+        return "mismatch"
+    return "ok"
+
+
+def _mutations() -> list[tuple[str, Callable[[dict], None]]]:
+    def setf(path: tuple[str, ...], value: object) -> Callable[[dict], None]:
+        def f(body: dict) -> None:
+            target = body
+            for part in path[:-1]:
+                target = target[part]
+            target[path[-1]] = value
+        return f
+
+    def delf(path: tuple[str, ...]) -> Callable[[dict], None]:
+        def f(body: dict) -> None:
+            target = body
+            for part in path[:-1]:
+                target = target[part]
+            del target[path[-1]]
+        return f
+
+    elev = ("layers", "elevation")
+    out: list[tuple[str, Callable[[dict], None]]] = [("none", lambda b: None)]
+    for field_name, values in {
+        "v": [True, 1.0, 2, "1"], "epoch": [-1, 1.0, "11", True, 2**64 - 1], "seq": [0, 1.5, True, -3],
+        "tile": [[0], [0, 0, 0], [0.0, 0], [True, 0], (0, 0)], "res": [0.5, 0, float("nan"), float("inf"), -0.25],
+        "t": [float("nan"), float("inf"), 3, "1.0", True], "T": [31, 32.0, True], "gia_support": ["stance", 1, "x"],
+        "mission": ["other", b"m", "m\n"], "agent": ["b", "fused", 5], "kind": ["tile_state", "agent_status", 3],
+        "layers": [[], None, {}], "slip": [None], "extra": [1],
+    }.items():
+        for value in values:
+            out.append((f"{field_name}={value!r}", setf((field_name,), value)))
+    for field_name in ("v", "kind", "mission", "agent", "epoch", "tile", "res", "seq", "t", "T", "gia_support", "layers"):
+        out.append((f"del {field_name}", delf((field_name,))))
+    out += [
+        ("k unsorted", setf((*elev, "k"), np.array([5, 1, 900], "<u2").tobytes())),
+        ("k repeat", setf((*elev, "k"), np.array([1, 1, 900], "<u2").tobytes())),
+        ("k 1024", setf((*elev, "k"), np.array([1, 5, 1024], "<u2").tobytes())),
+        ("k odd bytes", setf((*elev, "k"), b"\x01\x00\x05\x00\x07")),
+        ("n zero", setf((*elev, "n"), np.array([1, 0, 3], "<u4").tobytes())),
+        ("mean nan", setf((*elev, "mean"), np.array([0.5, np.nan, 1.0]).tobytes())),
+        ("m2 inf", setf((*elev, "m2"), np.array([0.5, np.inf, 1.0]).tobytes())),
+        ("min nan", setf((*elev, "min"), np.array([0.5, np.nan, 1.0], "<f4").tobytes())),
+        ("max short", setf((*elev, "max"), np.array([0.5, 1.0], "<f4").tobytes())),
+        ("n as list", setf((*elev, "n"), [1, 2, 3])),
+        ("extra layer field", setf((*elev, "std"), b"")),
+        ("missing layer field", delf((*elev, "m2"))),
+        ("unknown layer", setf(("layers", "roughness"), {})),
+        ("empty layer", setf(elev, {f: b"" for f in ("k", "n", "mean", "m2", "min", "max")})),
+        ("slip events short", setf(("layers", "slip", "events"), b"\x00\x00\x00\x00")),
+        ("slip k unsorted", setf(("layers", "slip", "k"), np.array([900, 5, 1], "<u2").tobytes())),
+        ("layer not a map", setf(elev, b"x")),
+    ]
+    return out
+
+
+MUTATIONS = _mutations()
+
+
+@pytest.mark.parametrize("name", [name for name, _ in MUTATIONS])
+def test_ingest_decides_exactly_like_the_codec(name: str) -> None:
+    mutate = dict(MUTATIONS)[name]
+    body = body_of(good_delta(1))
+    mutate(body)
+    payload = packed(body)
+    want = _oracle(KEY, payload)
+    ingest, registry, _ = ingest_alone()
+    out = ingest.process([("delta", KEY, payload)])
+    if want == "ok":
+        assert out.applied == 1 and out.rejected == 0
+        reference = codec.decode_as(payload, TileDelta)
+        from fusion_server.fused_map import MissionMap
+        mm = MissionMap("m", RES, "stride")
+        mm.apply_delta(reference)
+        got, ref = registry.missions["m"].fused_tile(0, 0), mm.fused_tile(0, 0)
+        assert got is not None and ref is not None
+        np.testing.assert_array_equal(got.footholds, ref.footholds)
+        for layer, stats in ref.stats.items():
+            np.testing.assert_array_equal(got.stats[layer].n, stats.n)
+            np.testing.assert_array_equal(got.stats[layer].mean, stats.mean)
+            np.testing.assert_array_equal(got.stats[layer].m2, stats.m2)
+            np.testing.assert_array_equal(got.stats[layer].min, stats.min)
+    else:
+        assert out.applied == 0 and out.rejected == 1
+        assert registry.counters[f"rejected_{want}"] == 1
+        assert "m" not in registry.missions or registry.missions["m"].tiles() == []
+
+
+def test_the_fast_path_takes_well_formed_deltas() -> None:
+    ingest, registry, _ = ingest_alone()
+    ingest.process([("delta", KEY, codec.encode(good_delta(s))) for s in (1, 2, 3)])
+    assert registry.counters["deltas_applied"] == 3 and registry.counters["deltas_slow_path"] == 0

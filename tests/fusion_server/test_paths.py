@@ -215,3 +215,8 @@ def test_plan_off_the_map_crosses_unknown_ground() -> None:
     result = paths.plan(g.get, RES, start, goal, region)
     assert result.points[0] == start and result.points[-1] == goal
     assert paths.evaluate(g.get, RES, result.points, 0.5).coverage < 1.0
+
+
+def test_plan_inside_one_cell_is_the_straight_segment() -> None:
+    result = paths.plan(Grid().get, RES, (0.2, 0.2), (0.7, 0.9), (-1.0, -1.0, 2.0, 2.0))
+    assert result.points == [(0.2, 0.2), (0.7, 0.9)]

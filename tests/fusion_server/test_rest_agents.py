@@ -21,6 +21,7 @@ def test_agents_list_pose_trail_and_counters(client: TestClient) -> None:
     assert s1["epoch"] == 1 and s1["epochs"] == [1] and s1["robot"] == "laikago"
     assert (s1["applied"], s1["duplicated"], s1["resynced"], s1["gaps"]) == (3, 0, 0, 0)
     assert s1["t"] == 2.0 and s2["age_s"] >= 5.0 > s1["age_s"]
+    assert s1["counters"] == {"frames": 10}
 
 
 def test_duplicates_and_gaps_are_counted(client: TestClient, builder: Callable[..., Any],

@@ -12,6 +12,8 @@ from fastapi.testclient import TestClient
 
 from fusion_server.registry import Registry
 from fusion_server.routers.live import LiveHub
+from fusion_server.service import FusionService
+from schemas import codec, keys
 
 
 def test_hello_then_tiles_event_after_a_delta(client: TestClient, registry: Registry,
@@ -68,3 +70,24 @@ def test_slow_client_loses_the_oldest_events() -> None:
 
     got, dropped = asyncio.run(scenario())
     assert got == [2, 3, 4] and dropped == 2
+
+
+def test_events_from_the_real_ingest_thread(client: TestClient, service: FusionService,
+                                           builder: Callable[..., Any]) -> None:
+    """The ingest thread (no Zenoh: fed through ``offer`` as the subscriber callback does) → WebSocket."""
+    b = builder("scout-9")
+    b.stats(-33, 0, "giam", 2.5)
+    (delta,) = b.deltas()
+    service.ingest.start()
+    try:
+        with client.websocket_connect("/api/v1/missions/m1/live") as ws:
+            hello = ws.receive_json()
+            assert service.ingest.offer("delta", keys.delta("m1", "scout-9", -2, 0), codec.encode(delta))
+            assert service.ingest.wait_idle(10.0)  # merged and notified: the receive below cannot hang
+            event = ws.receive_json()
+            assert event["type"] == "tiles" and event["tiles"] == [[-2, 0]]
+            assert event["version"] == hello["version"] + 1
+    finally:
+        service.ingest.stop()
+    cell = client.get("/api/v1/missions/m1/cell", params={"x": -33 * 0.25 + 0.1, "y": 0.1}).json()
+    assert cell["layers"]["giam"]["mean"] == 2.5 and cell["agents"] == ["scout-9"]

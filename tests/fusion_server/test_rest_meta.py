@@ -12,7 +12,8 @@ from fusion_server.service import FusionService
 
 _NAME = r"[a-zA-Z_:][a-zA-Z0-9_:]*"
 _LABEL = r'[a-zA-Z_][a-zA-Z0-9_]*="(?:[^"\\\n]|\\.)*"'
-_SAMPLE = re.compile(rf"^({_NAME})(\{{{_LABEL}(?:,{_LABEL})*\}})? (-?(?:[0-9]+(?:\.[0-9]*)?(?:[eE][-+]?[0-9]+)?|NaN|\+Inf|-Inf))$")
+_VALUE = r"-?(?:[0-9]+(?:\.[0-9]*)?(?:[eE][-+]?[0-9]+)?|NaN|\+Inf|-Inf)"
+_SAMPLE = re.compile(rf"^({_NAME})(\{{{_LABEL}(?:,{_LABEL})*\}})? ({_VALUE})$")
 
 
 def parse_prometheus(text: str) -> dict[str, list[tuple[str, float]]]:
@@ -53,6 +54,7 @@ def test_metrics_parse_as_prometheus_text(client: TestClient) -> None:
     assert ('{mission="m1",agent="scout-1",outcome="applied"}', 3.0) in samples["scoutmap_agent_deltas_total"]
     assert ('{status="404"}', 1.0) in samples["scoutmap_http_errors_total"]
     assert dict(samples["scoutmap_registry_events_total"])['{counter="missions_created"}'] == 1.0
+    assert samples["scoutmap_ingest_queue_depth"] == [("", 0.0)]  # the service's gauges
 
 
 def test_root_redirects_to_docs_without_a_dashboard(client: TestClient) -> None:
@@ -71,6 +73,7 @@ def test_dashboard_is_served_at_root(service: FusionService, tmp_path: Path) -> 
         assert c.get("/app.js").status_code == 200
         assert c.get("/api/v1/health").json()["status"] == "ok"  # the mount does not shadow the API
         assert c.get("/metrics").status_code == 200
+        assert c.get("/docs").status_code == 200
 
 
 def test_openapi_lists_every_endpoint(client: TestClient) -> None:

@@ -111,6 +111,7 @@ def test_weights_defaults_are_documented(client: TestClient) -> None:
         ("evaluate", {"points": STRAIGHT, "extra": 1}, "extra"),
         ("compare", {"paths": {}}, "paths"),
         ("compare", {"paths": {"a": [[0, 0]]}}, "at least 2"),
+        ("compare", {"paths": {str(i): [[0, 0], [1, 1]] * 4000 for i in range(6)}}, "over all paths"),
         ("plan", {"start": [0, 0]}, "goal"),
         ("plan", {"start": [0, 0], "goal": [1e8, 1e8]}, "limit"),
         ("plan", {"start": [0, 0], "goal": [1, 1], "margin": -1}, "margin"),

@@ -150,6 +150,12 @@ def pack(body: Any) -> bytes:
     return msgpack.packb(body, use_bin_type=True)
 
 
+def raised(call: Callable[..., Any], *args: Any, **kwargs: Any) -> WireError:
+    with pytest.raises(WireError) as info:
+        call(*args, **kwargs)
+    return info.value
+
+
 def rejected(data: bytes) -> WireError:
     with pytest.raises(WireError) as info:
         codec.decode(data)
@@ -170,7 +176,7 @@ def test_round_trip(name: str) -> None:
 
 
 def test_decode_as_rejects_another_kind() -> None:
-    err = pytest.raises(WireError, codec.decode_as, codec.encode(make_status()), TileState).value
+    err = raised(codec.decode_as, codec.encode(make_status()), TileState)
     assert err.reason == "kind" and "tile_state" in str(err) and "agent_status" in str(err)
 
 
@@ -182,7 +188,7 @@ def test_decode_accepts_bytearray_and_memoryview() -> None:
 def test_encode_refuses_non_messages_and_over_limit() -> None:
     with pytest.raises(TypeError):
         codec.encode(stats_layer([1]))
-    err = pytest.raises(WireError, codec.encode, make_frames(2000)).value  # ~1.3 MB
+    err = raised(codec.encode, make_frames(2000))  # ~1.3 MB
     assert err.reason == "too_large" and "proprio_frames" in str(err)
 
 
@@ -373,7 +379,7 @@ def test_tile_at_coordinate_limits_is_accepted() -> None:
 
 def test_status_rejections() -> None:
     big = make_status(digest=[(i % 1000, i // 1000, i + 1) for i in range(12000)])
-    err = pytest.raises(WireError, codec.encode, big).value
+    err = raised(codec.encode, big)
     assert err.reason == "too_large" and "agent_status" in str(err)
     body = body_of(make_status())
     body["digest"] = [[i % 1000, i // 1000, i + 1] for i in range(12000)]
@@ -496,13 +502,13 @@ def test_models_reject_wrong_dtypes_and_shapes() -> None:
     for field, bad in [("mean", good.mean.astype("<f4")), ("k", good.k.astype(np.int64)),
                        ("n", good.n.astype(">u4")), ("min", good.min.reshape(1, 2))]:
         fields = {name: getattr(good, name) for name in STATS_DTYPES} | {field: bad}
-        err = pytest.raises(WireError, StatsLayer, **fields).value
+        err = raised(StatsLayer, **fields)
         assert err.reason == "invalid" and err.field == field
-    err = pytest.raises(WireError, make_frames, 3, q=np.zeros((3, 12), np.float32)).value
+    err = raised(make_frames, 3, q=np.zeros((3, 12), np.float32))
     assert err.field == "q" and "float32" in str(err)
-    err = pytest.raises(WireError, make_frames, 3, contact=np.zeros((3, 4), np.int64)).value
+    err = raised(make_frames, 3, contact=np.zeros((3, 4), np.int64))
     assert err.field == "contact"
-    err = pytest.raises(WireError, make_frames, 3, foot_p_des=np.zeros((3, 4, 2))).value
+    err = raised(make_frames, 3, foot_p_des=np.zeros((3, 4, 2)))
     assert err.field == "foot_p_des"
     with pytest.raises(WireError, match="unknown layer"):
         make_delta(layers={"slip": stats_layer([1])})

@@ -1,0 +1,268 @@
+"""The whole fusion protocol across processes: a Zenoh router process, `fusion-server` as a client of it
+(SIGKILLed and restarted mid-run), three `scout-agent` processes replaying synthetic trot logs with 30 %
+of their deltas dropped plus duplicates and reordering. Once the agents have stopped gracefully, the
+fused map — read through the fused/tile queryable and again from the SQLite store — equals the offline
+merge of the agents' local grids (``--out``). Two more runs check the graceful flush after SIGTERM and an
+agent restarted with the same ``--state-dir`` healing what its previous epoch lost."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import zenoh
+
+from agent.grid import LocalGrid, merge_grids
+from agent.kinematics import RobotModel
+from agent.proprio_log import write_log
+from agent.synthetic import TrotSpec, trot_frames
+from fusion_server.fused_map import MissionMap
+from fusion_server.service import FusionService
+from fusion_server.settings import FusionSettings
+from fusion_server.store import Store
+from schemas import codec, keys
+from schemas.limits import STATS_LAYERS
+from schemas.messages import AppliedList, TileState
+from schemas.tile import TileData
+from schemas.zenoh_config import zenoh_config_json
+
+pytestmark = pytest.mark.slow
+
+MISSION = "e2e"
+BIN = Path(sys.executable).parent
+ROUTER = """
+import sys, zenoh
+from schemas.zenoh_config import zenoh_config_json
+with zenoh.open(zenoh.Config.from_json5(zenoh_config_json("router", listen=[sys.argv[1]]))):
+    print("ready", flush=True)
+    sys.stdin.read()
+"""
+ROUTES = {  # start (m) and heading (rad): every route crosses tile borders (x = 0 or y = 0)
+    "scout-1": ((-1.5, 0.1), 0.0),
+    "scout-2": ((0.4, -1.5), math.pi / 2),
+    "scout-3": ((1.2, 1.2), 0.75 * math.pi),
+}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def wait_for(cond: Callable[[], bool], timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return cond()
+
+
+def clean_env(**extra: str) -> dict[str, str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SCOUTMAP_")}
+    env.update(extra)
+    return env
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """One synthetic trot log per agent (6 s of mission time at 500 Hz)."""
+    robot = RobotModel.load("laikago")
+    root = tmp_path_factory.mktemp("logs")
+    out = {}
+    for agent, (start, heading) in ROUTES.items():
+        frames = trot_frames(robot, TrotSpec(duration_s=6.0, mission=MISSION, agent=agent, speed_mps=0.5,
+                                             start_xy_m=start, heading_rad=heading))
+        out[agent] = root / f"{agent}.proprio"
+        write_log(out[agent], frames)
+    return out
+
+
+def agent_cmd(endpoint: str, agent: str, log: Path, out: Path, *extra: str) -> list[str]:
+    return [str(BIN / "scout-agent"), "--mission", MISSION, "--agent", agent, "--robot", "laikago",
+            "--connect", endpoint, "--proprio", str(log), "--out", str(out), "--publish-period", "0.2",
+            "--status-period", "0.25", "--log-level", "INFO", *extra]
+
+
+def start_agent(cmd: list[str]) -> subprocess.Popen[str]:
+    return subprocess.Popen(cmd, env=clean_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def finish(proc: subprocess.Popen[str], timeout_s: float = 60.0) -> str:
+    out, _ = proc.communicate(timeout=timeout_s)
+    assert proc.returncode == 0, out[-3000:]
+    return out
+
+
+def load_grid(out: Path) -> LocalGrid:
+    return LocalGrid.load(out / "grid.npz")
+
+
+def assert_tiles_equal(got: dict[tuple[int, int], TileData], want: dict[tuple[int, int], TileData]) -> None:
+    """DESIGN.md's invariant: n, footholds, events exactly; mean and m2 to 1e-9 rel / 1e-12 abs."""
+    assert sorted(got) == sorted(want) and want
+    for tile, w in want.items():
+        g = got[tile]
+        np.testing.assert_array_equal(g.footholds, w.footholds, err_msg=str(tile))
+        np.testing.assert_array_equal(g.events, w.events, err_msg=str(tile))
+        for name in STATS_LAYERS:
+            np.testing.assert_array_equal(g.stats[name].n, w.stats[name].n, err_msg=f"{tile} {name}")
+            for stat in ("mean", "m2"):
+                np.testing.assert_allclose(getattr(g.stats[name], stat), getattr(w.stats[name], stat),
+                                           rtol=1e-9, atol=1e-12, err_msg=f"{tile} {name} {stat}")
+            known = w.stats[name].n > 0
+            np.testing.assert_array_equal(g.stats[name].min[known], w.stats[name].min[known])
+            np.testing.assert_array_equal(g.stats[name].max[known], w.stats[name].max[known])
+
+
+def fused_by_query(endpoint: str) -> dict[tuple[int, int], TileData]:
+    conf = zenoh.Config.from_json5(zenoh_config_json("client", connect=[endpoint]))
+    with zenoh.open(conf) as session:
+        replies = list(session.get(keys.fused_tiles_all(MISSION), timeout=10.0))
+    states = [codec.decode_as(r.ok.payload.to_bytes(), TileState) for r in replies if r.ok is not None]
+    assert all(s.agent == "fused" and s.epoch == 0 for s in states)
+    return {(int(s.tile[0]), int(s.tile[1])): TileData.from_message(s) for s in states}
+
+
+def fused_from_store(db: Path) -> dict[tuple[int, int], TileData]:
+    with Store(db) as store:
+        (row,) = [r for r in store.missions() if r.mission == MISSION]
+        mm = MissionMap(MISSION, row.res_m, row.gia_support)
+        mm.restore(store.contributions(MISSION))
+    return {tile: data for tile in mm.tiles() if (data := mm.fused_tile(*tile)) is not None}
+
+
+def server_answers(endpoint: str) -> bool:
+    """True once a fusion server answers its applied queryable (it replies even for unknown agents)."""
+    conf = zenoh.Config.from_json5(zenoh_config_json("client", connect=[endpoint]))
+    with zenoh.open(conf) as session:
+        for reply in session.get(keys.fused_applied(MISSION, "nobody"), timeout=1.0):
+            if reply.ok is not None:
+                codec.decode_as(reply.ok.payload.to_bytes(), AppliedList)
+                return True
+    return False
+
+
+@pytest.fixture
+def router() -> Iterator[str]:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = subprocess.Popen([sys.executable, "-c", ROUTER, endpoint], env=clean_env(), text=True,
+                            stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+    try:
+        assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+        yield endpoint
+    finally:
+        proc.kill()
+        proc.wait(10)
+
+
+def start_fusion_server(endpoint: str, db: Path) -> subprocess.Popen[str]:
+    cmd = [str(BIN / "fusion-server"), "--connect", endpoint, "--http", f"127.0.0.1:{free_port()}",
+           "--db", str(db), "--log-level", "warning"]
+    env = clean_env(SCOUTMAP_COMMIT_INTERVAL_S="0.1", SCOUTMAP_RESYNC_MIN_INTERVAL_S="0.2")
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    if not wait_for(lambda: proc.poll() is not None or server_answers(endpoint), 30.0) or proc.poll() is not None:
+        out = proc.communicate(timeout=10)[0] if proc.poll() is not None else ""
+        proc.kill()
+        pytest.fail(f"fusion-server did not come up: {out[-2000:]}")
+    return proc
+
+
+def test_three_lossy_agents_and_a_killed_server_converge(router: str, logs: dict[str, Path], tmp_path: Path) -> None:
+    db = tmp_path / "fusion.sqlite"
+    server = start_fusion_server(router, db)
+    try:
+        agents = {
+            agent: start_agent(agent_cmd(router, agent, log, tmp_path / agent, "--realtime",
+                                         "--state-dir", str(tmp_path / "state"), "--flush-timeout", "25",
+                                         "--fault-drop", "0.3", "--fault-duplicate", "0.1",
+                                         "--fault-reorder", "0.1", "--fault-seed", str(i)))
+            for i, (agent, log) in enumerate(logs.items())
+        }
+        time.sleep(3.0)  # mid-run: the agents are publishing
+        server.send_signal(signal.SIGKILL)
+        server.wait(10)
+        time.sleep(0.5)  # deltas published now reach no fusion server at all
+        server = start_fusion_server(router, db)
+        outputs = {agent: finish(proc) for agent, proc in agents.items()}
+        for agent, out in outputs.items():
+            assert "missing_on_server=0" in out, f"{agent}: {out[-2000:]}"
+        want = merge_grids(load_grid(tmp_path / agent) for agent in logs)
+        assert len(want) >= 4  # the routes cross tile borders
+        assert_tiles_equal(fused_by_query(router), want)
+        server.send_signal(signal.SIGTERM)  # graceful: final group commit
+        out = server.communicate(timeout=20)[0]
+        assert server.returncode == 0, out[-2000:]
+        assert_tiles_equal(fused_from_store(db), want)
+    finally:
+        if server.poll() is None:
+            server.kill()
+            server.wait(10)
+
+
+@pytest.fixture
+def fusion(tmp_path: Path) -> Iterator[tuple[str, FusionService]]:
+    """An in-process fusion server that is also the router (faster than a subprocess)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    settings = FusionSettings(listen=[endpoint], db=tmp_path / "inproc.sqlite", commit_interval_s=0.1,
+                              resync_min_interval_s=0.2)
+    with FusionService(settings) as service:
+        yield endpoint, service
+
+
+def fused_in(service: FusionService) -> dict[tuple[int, int], TileData]:
+    with service.registry.lock:
+        mm = service.registry.mission(MISSION)
+        assert mm is not None
+        return {tile: data for tile in mm.tiles() if (data := mm.fused_tile(*tile)) is not None}
+
+
+def test_sigterm_after_the_last_deltas_were_dropped_still_delivers_them(
+        fusion: tuple[str, FusionService], logs: dict[str, Path], tmp_path: Path) -> None:
+    endpoint, service = fusion
+    proc = start_agent(agent_cmd(endpoint, "scout-1", logs["scout-1"], tmp_path / "out", "--realtime",
+                                 "--fault-drop-final", "--flush-timeout", "20"))
+    assert wait_for(lambda: service.registry.counters["deltas_applied"] >= 3, 30.0)
+    proc.send_signal(signal.SIGTERM)
+    out = finish(proc)
+    assert "missing_on_server=0" in out, out[-2000:]
+    with service.registry.lock:
+        info = service.registry.missions[MISSION].agents["scout-1"]
+        assert info.counters.get("fault_dropped_final", 0) > 0  # the final deltas really were dropped
+    assert service.registry.counters["resync_applied"] > 0
+    assert_tiles_equal(fused_in(service), merge_grids([load_grid(tmp_path / "out")]))
+
+
+def test_restarted_agent_heals_what_its_previous_epoch_lost(
+        fusion: tuple[str, FusionService], logs: dict[str, Path], tmp_path: Path) -> None:
+    endpoint, service = fusion
+    state = tmp_path / "state"
+    first = finish(start_agent(agent_cmd(endpoint, "scout-2", logs["scout-2"], tmp_path / "first",
+                                         "--state-dir", str(state), "--fault-drop-final", "--fault-drop", "0.3",
+                                         "--flush-timeout", "0")))
+    assert "missing_on_server=0" not in first  # it stopped without healing its losses
+    old = load_grid(tmp_path / "first")
+    finish(start_agent(agent_cmd(endpoint, "scout-2", logs["scout-3"], tmp_path / "second", "--realtime",
+                                 "--state-dir", str(state), "--flush-timeout", "20")))
+    new = load_grid(tmp_path / "second")
+    assert new.epoch != old.epoch
+
+    def old_epoch_complete() -> bool:
+        with service.registry.lock:
+            mm = service.registry.mission(MISSION)
+            held = sorted((tx, ty, seq) for e, tx, ty, seq in mm.applied("scout-2") if e == old.epoch) if mm else []
+        return held == old.digest()
+
+    assert wait_for(old_epoch_complete, 20.0)  # healed from the state dir through the new epoch's queryable
+    assert service.flush(5.0)
+    assert_tiles_equal(fused_in(service), merge_grids([old, new]))
