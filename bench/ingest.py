@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import multiprocessing as mp
+import os
 import socket
 import sys
 import tempfile
@@ -80,7 +81,8 @@ def publisher_main(endpoint: str, n: int, agents: int, tiles: int, ready: Any, g
         pubs = {key: session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
                 for key in {k for k, _ in payloads}}
         deadline = time.monotonic() + 20
-        while not all(p.matching_status.matching for p in pubs.values()) and time.monotonic() < deadline:
+        while (not all(p.matching_status.matching for p in pubs.values())  # type: ignore[attr-defined]
+               and time.monotonic() < deadline):
             time.sleep(0.01)
         ready.set()
         go.wait(60)
@@ -134,6 +136,22 @@ def bench_fusion(n: int, agents: int, tiles: int, db: Path) -> dict[str, Any]:
         }
 
 
+def bench_ingest_only(n: int, agents: int, tiles: int, batch: int = 2048) -> dict[str, Any]:
+    """The ingest thread's work alone (decode, validate, merge; no Zenoh, no store) on one core."""
+    from fusion_server.ingest import Ingest
+    from fusion_server.registry import Registry
+
+    payloads = make_payloads(n, agents, tiles)
+    settings = FusionSettings()
+    ingest = Ingest(Registry(settings.res, settings.gia_support), settings)
+    items = [("delta", key, payload) for key, payload in payloads]
+    t0 = time.perf_counter()
+    for i in range(0, n, batch):
+        ingest.process(items[i:i + batch])
+    seconds = time.perf_counter() - t0
+    return {"ingest_only_deltas_per_s": n / seconds, "ingest_only_us_per_delta": 1e6 * seconds / n}
+
+
 def bench_bare(n: int, agents: int, tiles: int) -> dict[str, Any]:
     endpoint = free_endpoint()
     conf = zenoh.Config.from_json5(zenoh_config_json("router", listen=[endpoint]))
@@ -173,7 +191,9 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         fusion = bench_fusion(args.deltas, args.agents, args.tiles, Path(tmp) / "bench.sqlite")
     bare = bench_bare(args.deltas, args.agents, args.tiles)
-    result = {**fusion, **bare, "ratio_fused_to_bare": fusion["fused_deltas_per_s"] / bare["bare_subscriber_per_s"],
+    alone = bench_ingest_only(min(args.deltas, 20000), args.agents, args.tiles)
+    result = {**fusion, **bare, **alone, "load_average_1min": os.getloadavg()[0],
+              "ratio_fused_to_bare": fusion["fused_deltas_per_s"] / bare["bare_subscriber_per_s"],
               "target_deltas_per_s": 20000, "cells_per_layer": CELLS}
     print(json.dumps(result, indent=2))
     return 0

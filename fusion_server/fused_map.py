@@ -21,6 +21,7 @@ import math
 from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -84,7 +85,7 @@ def columns_of(messages: Iterable[_TileBase]) -> DeltaColumns:
         t=[float(m.t) for m in msgs])
     for name in (*STATS_LAYERS, SLIP_LAYER):
         owners: list[int] = []
-        found: list[object] = []
+        found: list[Any] = []
         for i, m in enumerate(msgs):
             layer = m.slip if name == SLIP_LAYER else m.layers.get(name)
             if layer is not None:
@@ -92,7 +93,7 @@ def columns_of(messages: Iterable[_TileBase]) -> DeltaColumns:
                 found.append(layer)
         if not found:
             continue
-        ks = [getattr(layer, "k") for layer in found]
+        ks = [layer.k for layer in found]
         lengths = np.fromiter((k.shape[0] for k in ks), np.int64, len(ks))
         names = SLIP_FIELDS if name == SLIP_LAYER else STATS_FIELDS
         cols.layers[name] = LayerColumns(

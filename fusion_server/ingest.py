@@ -18,6 +18,7 @@ sends can stop this loop.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import queue
@@ -27,10 +28,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from fusion_server.errors import RejectedMessage
 import msgpack
 import numpy as np
 
+from fusion_server.errors import RejectedMessage
 from fusion_server.fused_map import (
     SLIP_FIELDS,
     STATS_FIELDS,
@@ -269,10 +270,8 @@ class Ingest:
         """Process what is queued, then end the thread."""
         if self._thread is None:
             return
-        try:
+        with contextlib.suppress(queue.Full):
             self.queue.put(_STOP, timeout=timeout_s)
-        except queue.Full:
-            pass
         self._thread.join(timeout_s)
         self._thread = None
 
@@ -329,7 +328,8 @@ class Ingest:
                     if kind == "delta":
                         counters["deltas_received"] += 1
                         parsed = keys.parse(key)
-                        runs.setdefault(parsed.mission, []).append(self._wire_delta(key, payload, parsed))
+                        wire = self._wire_delta(key, payload, parsed)  # raises before a run exists
+                        runs.setdefault(parsed.mission, []).append(wire)
                     elif kind == "state":
                         counters["resync_replies"] += 1
                         s = self._checked_tile(key, payload, TileState, "state")
@@ -352,6 +352,8 @@ class Ingest:
                 except (WireError, RejectedMessage, keys.KeyExprError) as err:
                     self._reject(key, payload, err, now, out)
             for mission, run in runs.items():
+                if not run:
+                    continue
                 mm = self.registry.mission(mission) or self._create(mission)
                 self._flush_run(mm, run, gaps, out, now)
                 touched.add(mission)
@@ -468,7 +470,7 @@ class Ingest:
                 return
             cols, _ = build_columns(run)
         results = mm.merge_columns(cols)
-        for d, result in zip(run, results):
+        for d, result in zip(run, results, strict=True):
             if result is ApplyResult.APPLIED:
                 counters["deltas_applied"] += 1
                 out.applied += 1

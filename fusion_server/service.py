@@ -16,6 +16,7 @@ import time
 from typing import Any
 
 from fusion_server.errors import FusionError, StoreError
+from fusion_server.fused_map import ContributionSnapshot
 from fusion_server.ingest import Ingest
 from fusion_server.registry import Registry
 from fusion_server.settings import FusionSettings
@@ -121,7 +122,7 @@ class FusionService:
         """What changed since the previous commit (called by the store thread; copies under the lock)."""
         with self.registry.lock:
             missions = []
-            contributions = []
+            contributions: list[tuple[str, ContributionSnapshot, float, str]] = []
             for m, mm in self.registry.missions.items():
                 if m not in self._persisted_missions:
                     missions.append(MissionRow(m, mm.res_m, mm.gia_support))

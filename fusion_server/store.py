@@ -21,7 +21,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from fusion_server.errors import StoreError
 from fusion_server.fused_map import ContributionSnapshot
@@ -77,9 +77,10 @@ class PendingWrites:
 
 def state_of(mission: str, snap: ContributionSnapshot, res_m: float, gia_support: str) -> TileState:
     """The contribution as the wire's cumulative TileState (what the store keeps as its blob)."""
+    policy: Literal["stride", "stance"] = "stance" if gia_support == "stance" else "stride"
     layers, slip = snap.data.sparse_layers()
     return TileState(mission=mission, agent=snap.agent, epoch=snap.epoch, tile=(snap.tx, snap.ty),
-                     res=res_m, seq=snap.seq, t=snap.t, gia_support=gia_support, layers=layers, slip=slip)
+                     res=res_m, seq=snap.seq, t=snap.t, gia_support=policy, layers=layers, slip=slip)
 
 
 class Store:

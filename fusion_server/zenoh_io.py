@@ -15,6 +15,7 @@ import queue
 import threading
 import time
 from collections.abc import Iterator
+from typing import Literal
 
 import zenoh
 
@@ -133,8 +134,9 @@ def fused_state(mission: str, tx: int, ty: int, res_m: float, version: int, t: f
                 tile: TileData) -> TileState:
     """A fused tile on the wire: agent ``"fused"``, epoch 0, seq = the tile's version."""
     layers, slip = tile.sparse_layers()
+    policy: Literal["stride", "stance"] = "stance" if gia_support == "stance" else "stride"
     return TileState(mission=mission, agent="fused", epoch=0, tile=(tx, ty), res=res_m, seq=version, t=t,
-                     gia_support=gia_support, layers=layers, slip=slip)
+                     gia_support=policy, layers=layers, slip=slip)
 
 
 class ZenohIO:
@@ -155,7 +157,7 @@ class ZenohIO:
             self.session = session
             self.resyncer = Resyncer(session, self.ingest, self.registry, self.settings)
             self.resyncer.start()
-            entities = []
+            entities: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = []
             try:
                 entities.append(session.declare_subscriber(keys.all_deltas(), self._on_delta))
                 entities.append(session.declare_subscriber(keys.all_status(), self._on_status))

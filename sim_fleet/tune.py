@@ -25,16 +25,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--hz", type=int, default=500)
     ap.add_argument("--speed", type=float, default=0.2)
     ap.add_argument("--no-stop", action="store_true", help="keep walking past the goal")
+    ap.add_argument("--crater-cap", type=float, default=30.0, help="lunar crater wall cap (deg)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    terrain = make_terrain(args.terrain, seed=args.seed)
+    terrain = make_terrain(args.terrain, seed=args.seed, crater_wall_max_deg=args.crater_cap)
     route = terrain.route(args.route)
     scout = SimScout(robot=args.robot, terrain=terrain, route=route, speed_mps=args.speed,
                      control_hz=args.hz, seed=args.seed)
     cpu0 = time.process_time()
     res = scout.run(args.duration, stop_at_goal=not args.no_stop)
     cpu = time.process_time() - cpu0
-    out = {"robot": args.robot, "terrain": args.terrain, "route": args.route, "seed": args.seed,
+    out = {"robot": args.robot, "terrain": args.terrain, "route": args.route, "seed": args.seed, "cap": args.crater_cap,
            "route_m": round(scout.route_length_m, 2), "distance_m": round(res.distance_m, 3),
            "mean_speed": round(res.mean_speed_mps, 4), "fell": res.fell, "goal": res.reached_goal,
            "sim_s": round(res.sim_time_s, 2), "rtf": round(res.real_time_factor, 2),

@@ -7,7 +7,7 @@ import * as api from "./js/api.js";
 import { drawLegend, updateLegend } from "./js/legend.js";
 import * as live from "./js/live.js";
 import * as paths from "./js/paths.js";
-import { busy, recolour, scheduleRefresh } from "./js/raster.js";
+import { busy, checkViewCoverage, recolour, scheduleRefresh } from "./js/raster.js";
 import * as readout from "./js/readout.js";
 import { draw } from "./js/render.js";
 import * as scouts from "./js/scouts.js";
@@ -20,6 +20,8 @@ const ctx = canvas.getContext("2d");
 const ZOOM_STEP = 1.25;
 const PAN_STEP_PX = 80;
 const DRAG_THRESHOLD_PX = 4;
+// fitting leaves the axes (left, bottom), the toolbar (top) and the legend (bottom-left) clear
+const FIT_PAD = { left: 64, right: 24, top: 56, bottom: 116 };
 const DEFAULT_STATS = { slip: ["rate", "events", "footholds"], other: ["mean", "n", "std", "min", "max"] };
 
 // ---- drawing -----------------------------------------------------------------------------------
@@ -32,6 +34,7 @@ function requestRender() {
     const dpr = window.devicePixelRatio || 1;
     ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
     draw(ctx);
+    checkViewCoverage();
   });
 }
 
@@ -45,13 +48,13 @@ function resize() {
   view.height = h;
   canvas.width = Math.round(w * dpr);
   canvas.height = Math.round(h * dpr);
-  if (!view.fitted && state.meta && state.meta.bounds) fitBox(state.meta.bounds);
+  if ((!view.fitted || view.auto) && state.meta && state.meta.bounds) fitBox(state.meta.bounds, FIT_PAD);
   requestRender();
 }
 new ResizeObserver(resize).observe(canvas);
 
 function fit() {
-  if (state.meta && state.meta.bounds) fitBox(state.meta.bounds);
+  if (state.meta && state.meta.bounds) fitBox(state.meta.bounds, FIT_PAD);
   requestRender();
 }
 
@@ -60,7 +63,7 @@ function fit() {
 let shownVersion = null;
 
 on("raster", () => {
-  if (!view.fitted && state.meta && state.meta.bounds) fitBox(state.meta.bounds);
+  if ((!view.fitted || view.auto) && state.meta && state.meta.bounds) fitBox(state.meta.bounds, FIT_PAD);
   updateLegend();
   const msg = $("map-msg");
   msg.hidden = !state.waiting;
@@ -109,7 +112,10 @@ function statsOf(layer) {
 function syncStatSelect() {
   const select = $("stat-select");
   const stats = statsOf(state.layer);
-  if (!stats.includes(state.stat)) state.stat = stats[0];
+  if (!stats.includes(state.stat)) {
+    const preferred = state.layer === "slip" ? "rate" : "mean";   // the server's defaults
+    state.stat = stats.includes(preferred) ? preferred : stats[0];
+  }
   const current = [...select.options].map((o) => o.value).join(",");
   if (current !== stats.join(",")) {
     select.replaceChildren(...stats.map((s) => new Option(s, s)));
@@ -326,6 +332,7 @@ function switchMission(m) {
   state.hover = null;
   shownVersion = null;
   view.fitted = false;
+  view.auto = true;
   readout.clearReadout();
   $("readout").replaceChildren(Object.assign(document.createElement("p"), {
     className: "muted", textContent: "Hover the map to read every layer at a cell." }));

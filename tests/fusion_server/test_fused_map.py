@@ -217,7 +217,7 @@ def test_fused_equals_offline_merge_under_loss_dup_reorder(
         batch = wire[i:i + int(rng.integers(1, max_batch + 1))]
         i += len(batch)
         results = mm.merge_columns(columns_of(batch))
-        for d, result in zip(batch, results):
+        for d, result in zip(batch, results, strict=True):
             if result is ApplyResult.GAP:  # resync: the agent has published at least up to d.seq
                 mm.merge_state(state_of(streams[(d.agent, d.epoch, d.tile)], d.seq))
         mm.finish_batch()

@@ -4,6 +4,7 @@ session publishes raw bytes. Every bad message is rejected, counted by reason, k
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import sqlite3
 import time
@@ -139,7 +140,7 @@ def test_bad_delta_is_rejected_counted_dead_lettered_and_changes_nothing(
     (letter,) = service.registry.dead_letters()
     assert letter["reason"] == reason and letter["key"] == key
     assert letter["head"] == payload[: service.settings.dead_letter_head_bytes].hex()
-    with sqlite3.connect(service.settings.db) as db:
+    with contextlib.closing(sqlite3.connect(service.settings.db)) as db:
         rows = db.execute("SELECT reason, key, head FROM dead_letters").fetchall()
     assert rows == [(reason, key, payload[: service.settings.dead_letter_head_bytes])]
 
@@ -280,7 +281,8 @@ def _mutations() -> list[tuple[str, Callable[[dict], None]]]:
     }.items():
         for value in values:
             out.append((f"{field_name}={value!r}", setf((field_name,), value)))
-    for field_name in ("v", "kind", "mission", "agent", "epoch", "tile", "res", "seq", "t", "T", "gia_support", "layers"):
+    for field_name in ("v", "kind", "mission", "agent", "epoch", "tile", "res", "seq", "t", "T", "gia_support",
+                       "layers"):
         out.append((f"del {field_name}", delf((field_name,))))
     out += [
         ("k unsorted", setf((*elev, "k"), np.array([5, 1, 900], "<u2").tobytes())),

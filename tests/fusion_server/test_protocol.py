@@ -106,7 +106,7 @@ def test_lossy_agents_converge_to_the_offline_merge(service: FusionService, endp
     with nodes[0], nodes[1]:
         assert wait_for(lambda: all(service.registry.is_online(MISSION, g.agent) for g in grids), 5.0)
         for _ in range(2):
-            for node, grid in zip(nodes, grids):
+            for node, grid in zip(nodes, grids, strict=True):
                 run_agent(node, grid, rng, steps=10)
         for node in nodes:
             assert node.shutdown(timeout_s=15.0) == []  # graceful flush: the server holds everything

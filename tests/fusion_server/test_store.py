@@ -3,6 +3,7 @@ agents and dead letters survive; the store thread group-commits and flushes."""
 
 from __future__ import annotations
 
+import contextlib
 import sqlite3
 import time
 from pathlib import Path
@@ -98,7 +99,7 @@ def test_a_corrupt_blob_is_reported_and_skipped(tmp_path: Path) -> None:
     mm = filled_map(rng)
     with Store(tmp_path / "s.sqlite") as store:
         store.write(pending_of(mm))
-    with sqlite3.connect(tmp_path / "s.sqlite") as db:
+    with contextlib.closing(sqlite3.connect(tmp_path / "s.sqlite")) as db, db:
         db.execute("UPDATE contributions SET blob = x'c1' WHERE agent = 'b' AND tx = 0")
     bad: list[str] = []
     with Store(tmp_path / "s.sqlite") as store:

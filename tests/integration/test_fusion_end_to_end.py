@@ -7,16 +7,19 @@ agent restarted with the same ``--state-dir`` healing what its previous epoch lo
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import signal
 import socket
+import sqlite3
 import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import httpx
 import numpy as np
 import pytest
 import zenoh
@@ -153,6 +156,28 @@ def server_answers(endpoint: str) -> bool:
     return False
 
 
+def committed_agents(db: Path) -> set[str]:
+    """Agents with at least one committed contribution (read-only, beside the writer: WAL)."""
+    if not db.exists():
+        return set()
+    try:
+        with contextlib.closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=1.0)) as conn:
+            return {row[0] for row in conn.execute("SELECT DISTINCT agent FROM contributions")}
+    except sqlite3.Error:
+        return set()
+
+
+def registry_counters(http_port: int) -> dict[str, float]:
+    """The server's registry counters from its Prometheus ``/metrics``."""
+    text = httpx.get(f"http://127.0.0.1:{http_port}/metrics", timeout=10.0).text
+    out = {}
+    for line in text.splitlines():
+        if line.startswith('scoutmap_registry_events_total{counter="'):
+            name, value = line.split('"')[1], line.rsplit(" ", 1)[1]
+            out[name] = float(value)
+    return out
+
+
 @pytest.fixture
 def router() -> Iterator[str]:
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -163,24 +188,26 @@ def router() -> Iterator[str]:
         yield endpoint
     finally:
         proc.kill()
-        proc.wait(10)
+        proc.communicate(timeout=10)
 
 
-def start_fusion_server(endpoint: str, db: Path) -> subprocess.Popen[str]:
-    cmd = [str(BIN / "fusion-server"), "--connect", endpoint, "--http", f"127.0.0.1:{free_port()}",
+def start_fusion_server(endpoint: str, db: Path, log: Path, http_port: int) -> subprocess.Popen[bytes]:
+    """``fusion-server`` as a client of the router; its output goes to ``log`` (no pipe to fill)."""
+    cmd = [str(BIN / "fusion-server"), "--connect", endpoint, "--http", f"127.0.0.1:{http_port}",
            "--db", str(db), "--log-level", "warning"]
     env = clean_env(SCOUTMAP_COMMIT_INTERVAL_S="0.1", SCOUTMAP_RESYNC_MIN_INTERVAL_S="0.2")
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    with log.open("ab") as sink:
+        proc = subprocess.Popen(cmd, env=env, stdout=sink, stderr=subprocess.STDOUT)
     if not wait_for(lambda: proc.poll() is not None or server_answers(endpoint), 30.0) or proc.poll() is not None:
-        out = proc.communicate(timeout=10)[0] if proc.poll() is not None else ""
         proc.kill()
-        pytest.fail(f"fusion-server did not come up: {out[-2000:]}")
+        proc.wait(10)
+        pytest.fail(f"fusion-server did not come up: {log.read_text()[-2000:]}")
     return proc
 
 
 def test_three_lossy_agents_and_a_killed_server_converge(router: str, logs: dict[str, Path], tmp_path: Path) -> None:
-    db = tmp_path / "fusion.sqlite"
-    server = start_fusion_server(router, db)
+    db, server_log, http_port = tmp_path / "fusion.sqlite", tmp_path / "fusion-server.log", free_port()
+    server = start_fusion_server(router, db, server_log, http_port)
     try:
         agents = {
             agent: start_agent(agent_cmd(router, agent, log, tmp_path / agent, "--realtime",
@@ -189,20 +216,23 @@ def test_three_lossy_agents_and_a_killed_server_converge(router: str, logs: dict
                                          "--fault-reorder", "0.1", "--fault-seed", str(i)))
             for i, (agent, log) in enumerate(logs.items())
         }
-        time.sleep(3.0)  # mid-run: the agents are publishing
+        # mid-run, once the store holds something of every agent: kill the server without warning
+        assert wait_for(lambda: committed_agents(db) == set(logs), 30.0)
         server.send_signal(signal.SIGKILL)
         server.wait(10)
         time.sleep(0.5)  # deltas published now reach no fusion server at all
-        server = start_fusion_server(router, db)
+        server = start_fusion_server(router, db, server_log, http_port)
         outputs = {agent: finish(proc) for agent, proc in agents.items()}
         for agent, out in outputs.items():
             assert "missing_on_server=0" in out, f"{agent}: {out[-2000:]}"
         want = merge_grids(load_grid(tmp_path / agent) for agent in logs)
         assert len(want) >= 4  # the routes cross tile borders
         assert_tiles_equal(fused_by_query(router), want)
+        counters = registry_counters(http_port)  # of the restarted server
+        assert counters.get("store_restored", 0) > 0  # it rebuilt what the killed one had committed
+        assert counters.get("resync_applied", 0) > 0 and counters.get("deltas_gap", 0) > 0
         server.send_signal(signal.SIGTERM)  # graceful: final group commit
-        out = server.communicate(timeout=20)[0]
-        assert server.returncode == 0, out[-2000:]
+        assert server.wait(20) == 0, server_log.read_text()[-2000:]
         assert_tiles_equal(fused_from_store(db), want)
     finally:
         if server.poll() is None:

@@ -28,6 +28,7 @@ from collections import defaultdict
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import httpx
@@ -289,19 +290,33 @@ def browser() -> Iterator[Any]:
 
 
 @pytest.fixture
-def page(browser: Any, server: Server, publisher: Publisher) -> Iterator[Any]:
+def page_errors() -> list[str]:
+    """Script errors and HTTP errors of the page; the ``page`` fixture fails the test on any left in it
+    (a test that provokes one on purpose removes it)."""
+    return []
+
+
+@pytest.fixture
+def page(browser: Any, server: Server, publisher: Publisher, page_errors: list[str]) -> Iterator[Any]:
     """A fresh 1280×800 page (device pixel ratio 1: one CSS pixel is one canvas pixel)."""
     context = browser.new_context(viewport={"width": 1280, "height": 800}, device_scale_factor=1,
                                   accept_downloads=True)
     pg = context.new_page()
-    errors: list[str] = []
+    errors = page_errors
     pg.on("pageerror", lambda err: errors.append(str(err)))
-    pg.on("console", lambda msg: errors.append(msg.text) if msg.type == "error" else None)
+    pg.on("response", lambda r: errors.append(f"HTTP {r.status} {r.url}") if r.status >= 400 else None)
     try:
         yield pg
     finally:
         context.close()
     assert not errors, f"the page logged errors: {errors}"
+
+
+@pytest.fixture(scope="session")
+def kit() -> SimpleNamespace:
+    """The known-data helpers, for the tests (conftest modules are not imported by name)."""
+    return SimpleNamespace(DeltaBuilder=DeltaBuilder, agent_status=agent_status, cell_values=cell_values,
+                           slip_values=slip_values, wait_for=wait_for, MISSION=MISSION, RES_M=RES_M)
 
 
 @pytest.fixture(scope="session")

@@ -232,6 +232,7 @@ async function compare() {
       if (p) { p.evaluation = ev; p.rank = ev.rank; p.width = width; }
     }
     state.counters.compares += 1;
+    if (body.paths.length > 1) status(`${body.paths.length} paths compared · cheapest: ${body.paths[0].name}`);
   } catch (err) {
     if (mine === compareSeq) status(`compare: ${err.message}`, true);
   }

@@ -6,13 +6,24 @@
 import { COLORMAPS, LUT_SIZE } from "../colormaps.js";
 import * as api from "./api.js";
 import { emit, rasterKey, state } from "./state.js";
+import { toMission, view } from "./view.js";
 
 const MIN_INTERVAL_MS = 500;   // ≤ 2 refreshes per second
+// Above this many cells only the view is fetched (1 M cells = 4 MB of float32 per refresh); a slow link
+// can lower it with the page's ?max_cells= parameter.
+const WHOLE_MAP_MAX_CELLS = Number(new URLSearchParams(location.search).get("max_cells")) || 1_000_000;
+const VIEW_MARGIN = 0.5;                 // the fetched box extends the view by half its size per side
 let inflight = false;
 let pending = false;
 let urgent = false;
 let timer = null;
 let lastStart = -Infinity;
+let tooLarge = false;          // the last refresh found the view too large to fetch
+let fetchedView = "";          // the view (viewKey) the last raster box was chosen for
+
+function viewKey() {
+  return [view.cx, view.cy, view.scale, view.width, view.height].join(",");
+}
 
 /**
  * Ask for a re-fetch of mission meta and raster. `immediate` (a control changed) skips the throttle
@@ -85,13 +96,29 @@ async function refresh() {
   // Smoothing spreads values up to 3σ beyond the known cells: widen the box so the halo is drawn.
   const pad = state.smooth > 0 ? Math.ceil(3 * state.smooth) * meta.res : 0;
   const b = meta.bounds;
-  const bbox = [b[0] - pad, b[1] - pad, b[2] + pad, b[3] + pad];
+  let bbox = [b[0] - pad, b[1] - pad, b[2] + pad, b[3] + pad];
+  let partial = false;
+  tooLarge = false;
+  fetchedView = viewKey();
+  if (cellsIn(bbox, meta.res) > WHOLE_MAP_MAX_CELLS) {
+    // a large map: fetch what is in view (plus a margin for panning), again when the view leaves it
+    partial = true;
+    bbox = intersect(bbox, viewBox(VIEW_MARGIN));
+    if (!bbox || cellsIn(bbox, meta.res) > WHOLE_MAP_MAX_CELLS) {
+      tooLarge = true;
+      state.raster = null;
+      state.waiting = bbox ? "Zoom in to draw the map: the view holds more cells than one raster request may." : "";
+      emit("raster");
+      return;
+    }
+  }
   const r = await api.layerRaster(m, state.layer, {
     stat: state.stat, smooth: state.smooth, bbox, agent: state.agentView || null,
   });
   if (rasterKey() !== key) { pending = true; return; }   // the controls changed meanwhile: fetch again
   const previous = state.raster;
-  const raster = { ...r, layer: state.layer, stat: state.stat, smooth: state.smooth, agent: state.agentView };
+  const raster = { ...r, layer: state.layer, stat: state.stat, smooth: state.smooth, agent: state.agentView,
+    box: bbox, partial };
   const [lo, hi] = dataRange(raster.data);
   const sameView = previous && previous.layer === raster.layer && previous.stat === raster.stat;
   if (state.lockRange && sameView && previous.vmin !== null) {
@@ -108,6 +135,37 @@ async function refresh() {
   state.waiting = "";
   state.counters.rasters += 1;
   emit("raster");
+}
+
+function cellsIn(box, res) {
+  return Math.max(0, (box[2] - box[0]) / res) * Math.max(0, (box[3] - box[1]) / res);
+}
+
+function intersect(a, b) {
+  const out = [Math.max(a[0], b[0]), Math.max(a[1], b[1]), Math.min(a[2], b[2]), Math.min(a[3], b[3])];
+  return out[0] < out[2] && out[1] < out[3] ? out : null;
+}
+
+/** The mission box on screen, grown by `margin` × its size on every side. */
+function viewBox(margin) {
+  const [x0, y1] = toMission(0, 0);
+  const [x1, y0] = toMission(view.width, view.height);
+  const mx = (x1 - x0) * margin;
+  const my = (y1 - y0) * margin;
+  return [x0 - mx, y0 - my, x1 + mx, y1 + my];
+}
+
+/** A large map fetched in parts: fetch again once the view leaves the part on screen. */
+export function checkViewCoverage() {
+  const r = state.raster;
+  if (!state.meta || !state.meta.bounds || busy()) return;
+  if (r ? !r.partial : !tooLarge) return;
+  if (viewKey() === fetchedView) return;   // nothing moved since that fetch
+  const inView = intersect(viewBox(0), state.meta.bounds);
+  if (!inView) return;
+  if (!r) { scheduleRefresh(false); return; }
+  const [a, b] = [r.box, inView];
+  if (b[0] < a[0] || b[1] < a[1] || b[2] > a[2] || b[3] > a[3]) scheduleRefresh(false);
 }
 
 /** Finite min and max of the data, [null, null] when no cell is known. */

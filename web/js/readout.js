@@ -53,7 +53,7 @@ async function fetchCell(ix, iy) {
   }
 }
 
-function td(value, testid, digits = 5) {
+function td(value, testid, digits = 4) {
   const el = document.createElement("td");
   el.textContent = fmt(value, digits);
   el.dataset.testid = testid;
@@ -93,7 +93,10 @@ function render(cell) {
   for (const [name, v] of Object.entries(cell.layers)) {
     const row = body.insertRow();
     const th = document.createElement("th");
-    th.textContent = `${LAYER_NAMES[name] || name} [${cell.units[name] === "1" ? "1" : cell.units[name]}]`;
+    const unit = document.createElement("span");
+    unit.className = "unit";
+    unit.textContent = cell.units[name];
+    th.append(LAYER_NAMES[name] || name, unit);
     th.scope = "row";
     row.append(th);
     for (const s of STATS) row.append(td(v[s], `cell-${name}-${s}`));

@@ -109,7 +109,7 @@ function drawAxes(ctx, W, H) {
   const xb = view.cx + W / 2 / view.scale;
   for (let x = Math.ceil(xa / step) * step; x <= xb; x += step) {
     const sx = toScreen(x, 0)[0];
-    if (sx < 60 || sx > W - 40) continue;
+    if (sx < 60 || sx > W - 76) continue;
     ctx.fillText(fmtMetres(x, step), sx, H - band / 2);
   }
   ctx.textAlign = "right";
@@ -117,17 +117,15 @@ function drawAxes(ctx, W, H) {
   const yb = view.cy + H / 2 / view.scale;
   for (let y = Math.ceil(ya / step) * step; y <= yb; y += step) {
     const sy = toScreen(0, y)[1];
-    if (sy < 12 || sy > H - band - 8) continue;
+    if (sy < 28 || sy > H - band - 8) continue;
     ctx.fillText(fmtMetres(y, step), 42, sy);
   }
-  ctx.textAlign = "left";
   ctx.fillStyle = "#e6edf3";
-  ctx.fillText("x (m) →", W - 58, H - band / 2);
-  ctx.save();
-  ctx.translate(12, H - band - 8);
-  ctx.rotate(-Math.PI / 2);
-  ctx.fillText("y (m) →", 0, 0);
-  ctx.restore();
+  ctx.font = "600 11px sans-serif";
+  ctx.textAlign = "right";
+  ctx.fillText("x (m) →", W - 8, H - band / 2);
+  ctx.textAlign = "left";
+  ctx.fillText("↑ y (m)", 4, 12);
 }
 
 function drawScaleBar(ctx, W, H) {
