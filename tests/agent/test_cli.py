@@ -98,9 +98,15 @@ def assert_same_contents(a: LocalGrid, b: LocalGrid) -> None:
         ta, tb = a.tile_data(*tile), b.tile_data(*tile)
         assert ta is not None and tb is not None
         for name in ta.stats:
-            for stat in ("n", "mean", "m2", "min", "max"):
+            # counts and extremes exactly; means and m2 to DESIGN.md's tolerance, since when the
+            # wall-clock publish period splits published from pending changes the merge order
+            for stat in ("n", "min", "max"):
                 same = np.array_equal(getattr(ta.stats[name], stat), getattr(tb.stats[name], stat))
                 assert same, (tile, name, stat)
+            for stat in ("mean", "m2"):
+                close = np.allclose(getattr(ta.stats[name], stat), getattr(tb.stats[name], stat),
+                                    rtol=1e-9, atol=1e-12)
+                assert close, (tile, name, stat)
         assert np.array_equal(ta.footholds, tb.footholds) and np.array_equal(ta.events, tb.events)
 
 

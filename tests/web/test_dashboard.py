@@ -529,7 +529,7 @@ def test_a_map_too_large_for_one_raster_is_fetched_by_view(page: Any, server: An
     assert r["partial"] and r["shape"][0] * r["shape"][1] <= 400
     assert r["box"][0] <= -4.0 <= r["box"][2] and r["box"][1] <= -2.0 <= r["box"][3]
     assert not is_hatched(pixel(page, -4.0, -2.0))
-    # pan far east: the part on screen is fetched again
+    # pan far west: the part on screen is fetched again
     for _ in range(8):
         page.locator("#map").press("Shift+ArrowLeft")
     wait_settled(page, rasters + 2)
