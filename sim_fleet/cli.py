@@ -108,8 +108,11 @@ def cmd_bench(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
+    from sim_fleet.demo import DEMO_ROUTES
     from sim_fleet.demo import main as demo_main
 
+    if args.scouts is None:
+        args.scouts = len(DEMO_ROUTES)  # one scout per route of the lunar field
     return demo_main(_settings(args), keep_serving=args.keep_serving)
 
 

@@ -96,15 +96,13 @@ def main(settings: SimSettings, keep_serving: bool = False) -> int:
     base = f"http://{settings.http}"
     terrain = make_terrain(settings.terrain)
     terrain.export_truth(out)
-    scouts = max(1, settings.scouts if settings.scouts > 1 else len(DEMO_ROUTES))
-    route_names = list(settings.route) if settings.route != ["direct"] else list(DEMO_ROUTES)
     server = _start_server(settings, out / "scoutmap.sqlite", out / "fusion-server.log")
     try:
         _wait_healthy(base, server)
         console.print(f"[bold]dashboard:[/bold] {base}/   (API docs {base}/docs)   log {out}/fusion-server.log")
         jobs = []
-        for i in range(scouts):
-            name = route_names[i % len(route_names)]
+        for i in range(settings.scouts):
+            name = DEMO_ROUTES[i % len(DEMO_ROUTES)]
             jobs.append(ScoutJob(
                 agent=f"scout-{i + 1}", robot=settings.robot, terrain=settings.terrain,
                 route=terrain.route(name), route_name=name, duration_s=settings.duration,
