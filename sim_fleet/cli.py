@@ -51,12 +51,15 @@ def build_parser() -> argparse.ArgumentParser:
     _common(demo)
     demo.add_argument("--keep-serving", action="store_true", help="keep the server up after the scouts finish")
     demo.add_argument("--http", help="HTTP host:port of the fusion server (default 127.0.0.1:8000)")
+    demo.add_argument("--listen", action="append",
+                      help="Zenoh endpoint of the embedded router (default tcp/127.0.0.1:7447)")
+    demo.add_argument("--out", type=Path, help="output folder (default runs/demo-<time>)")
     return parser
 
 
 def _settings(args: argparse.Namespace) -> SimSettings:
     keys = ("robot", "terrain", "scouts", "duration", "mission", "connect", "control_hz", "speed", "gravity",
-            "seed", "pose_noise", "route", "http")
+            "seed", "pose_noise", "route", "http", "listen")
     overrides: dict[str, Any] = {k: getattr(args, k, None) for k in keys}
     if getattr(args, "no_publish", False):
         overrides["publish"] = False
@@ -113,7 +116,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
     if args.scouts is None:
         args.scouts = len(DEMO_ROUTES)  # one scout per route of the lunar field
-    return demo_main(_settings(args), keep_serving=args.keep_serving)
+    return demo_main(_settings(args), keep_serving=args.keep_serving, out=args.out)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -89,9 +89,9 @@ def print_comparison(result: dict[str, Any], console: Console) -> None:
     console.print(table)
 
 
-def main(settings: SimSettings, keep_serving: bool = False) -> int:
+def main(settings: SimSettings, keep_serving: bool = False, out: Path | None = None) -> int:
     console = Console()
-    out = Path("runs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = out or Path("runs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     base = f"http://{settings.http}"
     terrain = make_terrain(settings.terrain)
