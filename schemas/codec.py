@@ -9,7 +9,11 @@ rejects by reason and keep them for inspection.
 
 from __future__ import annotations
 
+import itertools
 import math
+import operator
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from typing import Any, TypeVar
 
 import msgpack
@@ -32,7 +36,7 @@ from schemas.messages import (
     prevalidated_context,
 )
 
-__all__ = ["WireError", "decode", "decode_as", "encode"]
+__all__ = ["LayerBatch", "TileBatch", "WireError", "decode", "decode_as", "decode_tile_batch", "encode"]
 
 M = TypeVar("M", bound=BaseModel)
 
@@ -167,94 +171,149 @@ def _checked_layers(layers: dict[Any, Any]) -> tuple[dict[str, StatsLayer], Slip
     return stats, slip
 
 
+# ---- layer arrays, checked in batches (shared by decode and decode_tile_batch) ---------------------
+#
+# StatsLayer's and SlipLayer's validators check one layer in ~8 numpy calls (~0.5 µs each). The helpers
+# below run the same checks over the concatenation of many layers (all layers of one tile in
+# :func:`_fast_layers`, one layer of many tiles in :func:`decode_tile_batch`) in a handful of calls.
+# They only ever *accept*: any anomaly sends the message to the per-layer validators, which reject it
+# with the field named (tests/schemas/test_codec_batch.py checks that both decide alike).
+
 _U2, _U4, _F8, _F4 = (np.dtype(d) for d in ("<u2", "<u4", "<f8", "<f4"))
 _STATS_VALIDATOR = StatsLayer.__pydantic_validator__
 _SLIP_VALIDATOR = SlipLayer.__pydantic_validator__
-# _fast_layers spells out StatsLayer's and SlipLayer's fields and dtypes (tests/schemas/test_codec.py
-# pins them): k <u2, n <u4, mean/m2 <f8, min/max <f4; slip: k <u2, footholds/events <u4.
+_STATS_FIELDS = tuple(StatsLayer.DTYPES)
+_SLIP_FIELDS = tuple(SlipLayer.DTYPES)
+_STATS_WIDTHS = np.array([np.dtype(d).itemsize for d in StatsLayer.DTYPES.values()][1:], np.int64)
+_SLIP_WIDTHS = np.array([np.dtype(d).itemsize for d in SlipLayer.DTYPES.values()][1:], np.int64)
+# _columns spells out the dtypes (k <u2, n <u4, mean/m2 <f8, min/max <f4; slip: k <u2, footholds/events
+# <u4); tests/schemas/test_codec.py pins them.
+_LAYER_GET: dict[str, tuple[Any, int]] = {
+    name: (operator.itemgetter(*(_SLIP_FIELDS if name == limits.SLIP_LAYER else _STATS_FIELDS)),
+           len(_SLIP_FIELDS if name == limits.SLIP_LAYER else _STATS_FIELDS))
+    for name in limits.LAYERS
+}
+LayerFields = tuple[Any, ...]
+"""One layer's wire fields in DTYPES order (``k`` first); bytes when well-formed."""
+Found = list[tuple[str, LayerFields]]
+
+
+def _scan_layers(layers: Any) -> Found | None:
+    """The layers of a tile as ``(name, fields)``, or None unless it is a map of known layers, each an
+    exactly-keyed map (the field types and sizes are checked in batch by :func:`_layer_cells`)."""
+    if type(layers) is not dict:
+        return None
+    found: Found = []
+    for name, raw in layers.items():
+        spec = _LAYER_GET.get(name) if type(name) is str else None
+        if spec is None or type(raw) is not dict or len(raw) != spec[1]:
+            return None
+        try:
+            found.append((name, spec[0](raw)))
+        except KeyError:
+            return None
+    return found
+
+
+def _layer_cells(rows: Sequence[LayerFields], slip: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Cells per layer and whether each layer is well-formed: every field raw bytes, ``k`` of 1..1024
+    whole entries, every other field exactly as long as ``k`` (in entries of its dtype)."""
+    width = _SLIP_WIDTHS if slip else _STATS_WIDTHS
+    flat = list(itertools.chain.from_iterable(rows))
+    if set(map(type, flat)) <= {bytes}:
+        lens = np.fromiter(map(len, flat), np.int64, len(flat))
+    else:
+        lens = np.fromiter((len(x) if type(x) is bytes else -1 for x in flat), np.int64, len(flat))
+    lens = lens.reshape(len(rows), width.shape[0] + 1)
+    k_bytes = lens[:, 0]
+    cells = k_bytes >> 1
+    ok = ((k_bytes & 1) == 0) & (cells >= 1) & (cells <= limits.MAX_CELLS_PER_LAYER)
+    ok &= (lens[:, 1:] == cells[:, None] * width).all(axis=1)
+    return cells, ok
+
+
+def _offsets(cells: np.ndarray) -> np.ndarray:
+    out = np.zeros(cells.shape[0] + 1, np.int64)
+    np.cumsum(cells, out=out[1:])
+    return out
+
+
+def _columns(rows: Sequence[LayerFields], slip: bool) -> tuple[dict[str, np.ndarray], tuple[np.ndarray, ...]]:
+    """Well-formed layers concatenated: the fields in wire dtypes, and the arrays to check: counts
+    (``n``, must be >= 1) then floats (must be finite) — each pair of floats shares one buffer."""
+    cols = list(zip(*rows, strict=True))
+    k = np.frombuffer(b"".join(cols[0]), _U2)
+    size = k.shape[0]
+    if slip:
+        u4 = np.frombuffer(b"".join(itertools.chain(cols[1], cols[2])), _U4)
+        return {"k": k, "footholds": u4[:size], "events": u4[size:]}, ()
+    n = np.frombuffer(b"".join(cols[1]), _U4)
+    f8 = np.frombuffer(b"".join(itertools.chain(cols[2], cols[3])), _F8)
+    f4 = np.frombuffer(b"".join(itertools.chain(cols[4], cols[5])), _F4)
+    fields = {"k": k, "n": n, "mean": f8[:size], "m2": f8[size:], "min": f4[:size], "max": f4[size:]}
+    return fields, (n, f8, f4)
+
+
+def _cells_ok(k: np.ndarray, offsets: np.ndarray, checks: tuple[np.ndarray, ...]) -> bool:
+    """Whether every segment ``k[offsets[j]:offsets[j+1]]`` (non-empty) is strictly increasing and
+    < 1024, every count >= 1 and every float finite: a few numpy calls whatever the segment count."""
+    size = k.shape[0]
+    if size == 0:
+        return True
+    if int(k.max()) >= limits.MAX_CELLS_PER_LAYER:
+        return False
+    starts = offsets[1:-1]
+    steps = np.count_nonzero(k[1:] <= k[:-1])  # counts the segment starts that do not increase too
+    if steps and steps != np.count_nonzero(k[starts] <= k[starts - 1]):
+        return False
+    counts, *floats = checks or (None,)
+    if counts is not None and np.count_nonzero(counts) != counts.shape[0]:
+        return False
+    return all(bool(np.isfinite(values).all()) for values in floats)
+
+
+def _bad_segments(k: np.ndarray, offsets: np.ndarray, checks: tuple[np.ndarray, ...]) -> list[int]:
+    """The segments :func:`_cells_ok` objects to (only called when it does)."""
+    size = k.shape[0]
+    bad = k >= limits.MAX_CELLS_PER_LAYER
+    bad[1:] |= k[1:] <= k[:-1]
+    bad[offsets[:-1]] = k[offsets[:-1]] >= limits.MAX_CELLS_PER_LAYER  # a segment start follows nothing
+    if checks:
+        counts, *floats = checks
+        bad |= counts == 0
+        for values in floats:
+            bad |= ~np.isfinite(values.reshape(-1, size)).all(axis=0)
+    return sorted(set((np.searchsorted(offsets, np.flatnonzero(bad), side="right") - 1).tolist()))
 
 
 def _fast_layers(layers: dict[Any, Any]) -> tuple[dict[str, StatsLayer], SlipLayer | None] | None:
-    """The hot path of the fusion server: all layers of a well-formed tile, checked in batches.
-
-    Runs exactly StatsLayer's and SlipLayer's checks (dtype and 1-D by construction; equal lengths;
-    1..1024 cells; ``k`` strictly increasing and < 1024; finite floats; ``n >= 1``), but over the
-    concatenation of all layers, in a handful of numpy calls instead of ~8 per layer (numpy's ~0.5 µs
-    per call would otherwise be most of the fusion server's budget). Returns None at the first
-    anomaly, whatever it is: :func:`_checked_layers` then finds and names it.
-    """
-    ks: list[bytes] = []
-    ns: list[bytes] = []
-    f8: list[bytes] = []
-    f4: list[bytes] = []
+    """All layers of a well-formed tile, checked with the batch helpers (all CellStats layers in one
+    go, then the slip layer); None at the first anomaly, whatever it is: :func:`_checked_layers` then
+    finds and names it."""
+    found = _scan_layers(layers)
+    if found is None:
+        return None
     stats: dict[str, StatsLayer] = {}
     slip = None
-    across = 0  # layer boundaries of the k concatenation at which k does not increase
-    last_k = -1
-    frombuffer = np.frombuffer
-    for name, raw in layers.items():
-        if type(raw) is not dict:
+    for is_slip in (False, True):
+        part = [(name, fields) for name, fields in found if (name == limits.SLIP_LAYER) == is_slip]
+        if not part:
+            continue
+        rows = [fields for _, fields in part]
+        cells, ok = _layer_cells(rows, is_slip)
+        if not ok.all():
             return None
-        k_raw = raw.get("k")
-        if type(k_raw) is not bytes:
+        cols, checks = _columns(rows, is_slip)
+        offsets = _offsets(cells)
+        if not _cells_ok(cols["k"], offsets, checks):
             return None
-        size = len(k_raw) >> 1
-        if not 1 <= size <= limits.MAX_CELLS_PER_LAYER or len(k_raw) & 1:
-            return None
-        k = frombuffer(k_raw, _U2)
-        first, last = int(k[0]), int(k[-1])
-        if last >= limits.MAX_CELLS_PER_LAYER:
-            return None
-        across += first <= last_k
-        last_k = last
-        ks.append(k_raw)
-        if name == limits.SLIP_LAYER:
-            fh, ev = raw.get("footholds"), raw.get("events")
-            if (
-                len(raw) != 3 or type(fh) is not bytes or type(ev) is not bytes
-                or len(fh) != 4 * size or len(ev) != 4 * size
-            ):
-                return None
-            slip = _SLIP_VALIDATOR.validate_python(
-                {"k": k, "footholds": frombuffer(fh, _U4), "events": frombuffer(ev, _U4)},
-                context=_PREVALIDATED,
-            )
-        elif name in limits.STATS_LAYERS:
-            n, mean, m2 = raw.get("n"), raw.get("mean"), raw.get("m2")
-            vmin, vmax = raw.get("min"), raw.get("max")
-            if (
-                len(raw) != 6 or type(n) is not bytes or type(mean) is not bytes or type(m2) is not bytes
-                or type(vmin) is not bytes or type(vmax) is not bytes
-                or len(n) != 4 * size or len(mean) != 8 * size or len(m2) != 8 * size
-                or len(vmin) != 4 * size or len(vmax) != 4 * size
-            ):
-                return None
-            ns.append(n)
-            f8 += (mean, m2)
-            f4 += (vmin, vmax)
-            stats[name] = _STATS_VALIDATOR.validate_python(
-                {"k": k, "n": frombuffer(n, _U4), "mean": frombuffer(mean, _F8), "m2": frombuffer(m2, _F8),
-                 "min": frombuffer(vmin, _F4), "max": frombuffer(vmax, _F4)},
-                context=_PREVALIDATED,
-            )
-        else:
-            return None
-    if len(ks) > 1:
-        k_all = frombuffer(b"".join(ks), _U2)
-        if np.count_nonzero(k_all[1:] <= k_all[:-1]) != across:
-            return None
-    elif ks and size > 1 and np.count_nonzero(k[1:] <= k[:-1]):
-        return None
-    if ns:
-        values = frombuffer(b"".join(f8), _F8)
-        if np.count_nonzero(np.isfinite(values)) != values.shape[0]:
-            return None
-        values4 = frombuffer(b"".join(f4), _F4)
-        if np.count_nonzero(np.isfinite(values4)) != values4.shape[0]:
-            return None
-        counts = frombuffer(b"".join(ns), _U4)
-        if np.count_nonzero(counts) != counts.shape[0]:
-            return None
+        bounds = offsets.tolist()
+        for j, (name, _) in enumerate(part):
+            arrays = {f: a[bounds[j]:bounds[j + 1]] for f, a in cols.items()}
+            if is_slip:
+                slip = _SLIP_VALIDATOR.validate_python(arrays, context=_PREVALIDATED)
+            else:
+                stats[name] = _STATS_VALIDATOR.validate_python(arrays, context=_PREVALIDATED)
     return stats, slip
 
 
@@ -341,3 +400,260 @@ def decode_as(data: bytes | bytearray | memoryview, cls: type[M]) -> M:
     if not isinstance(msg, cls):
         raise WireError("kind", f"expected {getattr(cls, 'KIND', cls.__name__)}, got {msg.KIND}", "kind")
     return msg
+
+
+# ---- many tile messages at once: the fusion server's hot path --------------------------------------
+#
+# ``decode`` builds pydantic models (tens of µs a delta); the fusion server takes tens of thousands of
+# deltas a second, so it decodes them here straight into columns. A payload takes the fast path only
+# in its canonical form (what ``encode`` writes: every field present, exact Python types); its header
+# is judged by the model itself (each distinct header validated once and remembered, seq and t by
+# their extremes over the batch), its layers by the batch helpers above. Any doubt, whatever it is,
+# sends the payload through ``decode_as``, which accepts it (its values then join the columns) or
+# raises the WireError that names the field. So the batch accepts exactly what ``decode_as`` accepts.
+
+_ROW_FIELDS = ("v", "kind", "mission", "agent", "epoch", "tile", "res", "T", "seq", "t", "gia_support",
+               "layers")
+_ROW = operator.itemgetter(*_ROW_FIELDS)
+_ROW_TYPES = (int, str, str, str, int, tuple, float, int, int, float, str, dict)
+_V, _KIND, _MISSION, _AGENT, _EPOCH, _TILE, _RES, _T, _SEQ, _TIME, _GIA, _LAYERS = range(len(_ROW_FIELDS))
+_HEADER_CACHE: dict[tuple[Any, ...], bool] = {}
+"""Verdicts of the model on ``(cls, mission, agent, epoch, tile, res, T, gia_support)``: a pure
+function of exactly typed values, so a header seen once (a contribution's every delta shares it) is
+never validated again. Bounded: cleared when full."""
+_HEADER_CACHE_MAX = 1 << 16
+
+
+@dataclass(frozen=True)
+class LayerBatch:
+    """One layer of every accepted payload of a batch, concatenated in payload order: row ``i`` holds
+    cells ``offsets[i]:offsets[i+1]`` (none where it lacks the layer); arrays in wire dtypes."""
+
+    offsets: np.ndarray
+    k: np.ndarray
+    fields: dict[str, np.ndarray]
+    """``n, mean, m2, min, max`` (CellStats layers) or ``footholds, events`` (slip)."""
+
+    def owner(self) -> np.ndarray:
+        """The row of every cell."""
+        return np.repeat(np.arange(self.offsets.shape[0] - 1), np.diff(self.offsets))
+
+
+@dataclass(frozen=True)
+class TileBatch:
+    """The accepted payloads of a batch as columns (row ``r`` is payload ``index[r]``) and the rejects
+    as ``(payload index, WireError)``."""
+
+    index: list[int]
+    mission: list[str]
+    agent: list[str]
+    epoch: list[int]
+    tile: list[tuple[int, int]]
+    seq: list[int]
+    t: list[float]
+    res: list[float]
+    gia_support: list[str]
+    layers: dict[str, LayerBatch]
+    errors: list[tuple[int, WireError]]
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def subset(self, rows: Sequence[int]) -> TileBatch:
+        """Only the given rows (in increasing order); the rejects are kept as they are."""
+        picked = sorted(rows)
+        keep = np.zeros(len(self), bool)
+        keep[picked] = True
+        layers = {}
+        for name, layer in self.layers.items():
+            counts = np.diff(layer.offsets)
+            cells = np.repeat(keep, counts)
+            layers[name] = LayerBatch(_offsets(counts[picked]), layer.k[cells],
+                                      {f: a[cells] for f, a in layer.fields.items()})
+
+        def pick(col: list[Any]) -> list[Any]:
+            return [col[r] for r in picked]
+
+        return TileBatch(pick(self.index), pick(self.mission), pick(self.agent), pick(self.epoch),
+                         pick(self.tile), pick(self.seq), pick(self.t), pick(self.res), pick(self.gia_support),
+                         layers, list(self.errors))
+
+
+def _model_accepts(cls: type[_TileBase], header: tuple[Any, ...], seq: Any, t: Any) -> bool:
+    mission, agent, epoch, tile, res, big_t, gia = header
+    try:
+        cls.model_validate({"mission": mission, "agent": agent, "epoch": epoch, "tile": tile, "res": res,
+                            "T": big_t, "seq": seq, "t": t, "gia_support": gia})
+    except Exception:  # WireError, ValidationError, or anything else: not for the fast path
+        return False
+    return True
+
+
+def _rows_typed_wrong(col: Sequence[Any], typ: type) -> list[int]:
+    if set(map(type, col)) <= {typ}:
+        return []
+    return [r for r, value in enumerate(col) if type(value) is not typ]
+
+
+def _outside(values: Sequence[Any], accepts: Callable[[Any], bool]) -> set[int]:
+    """Rows whose value the model refuses, for a field whose valid values form one interval (seq, t):
+    walk the sorted distinct values in from both ends until the model accepts one."""
+    bad_rows = {r for r, value in enumerate(values) if value != value}  # NaN: for the codec to judge
+    ordered = sorted({value for value in values if value == value})
+    bad_values = set()
+    for side in (ordered, ordered[::-1]):
+        for value in side:
+            if accepts(value):
+                break
+            bad_values.add(value)
+    return bad_rows | {r for r, value in enumerate(values) if value in bad_values}
+
+
+def _header_doubts(rows: list[tuple[Any, ...]], cls: type[_TileBase]) -> set[int]:
+    """Rows whose header the fast path cannot vouch for (the codec will judge them)."""
+    cols = list(zip(*rows, strict=True))
+    bad: set[int] = set()
+    for col, typ in zip(cols, _ROW_TYPES, strict=True):
+        bad.update(_rows_typed_wrong(col, typ))
+    if cols[_V].count(limits.SCHEMA_VERSION) + cols[_KIND].count(cls.KIND) != 2 * len(rows):
+        bad.update(r for r, row in enumerate(rows) if row[_V] != limits.SCHEMA_VERSION or row[_KIND] != cls.KIND)
+    tiles = cols[_TILE]
+    if bad or not (set(map(len, tiles)) == {2} and set(map(type, itertools.chain.from_iterable(tiles))) <= {int}):
+        bad.update(r for r, tile in enumerate(tiles)
+                   if type(tile) is not tuple or len(tile) != 2 or type(tile[0]) is not int or type(tile[1]) is not int)
+    headers = list(zip(cols[_MISSION], cols[_AGENT], cols[_EPOCH], tiles, cols[_RES], cols[_T], cols[_GIA]))
+    verdicts: dict[tuple[Any, ...], bool] = {}
+    for r, header in enumerate(headers):
+        if header in verdicts or r in bad:
+            continue
+        key = (cls, *header)
+        verdict = _HEADER_CACHE.get(key)
+        if verdict is None:
+            verdict = _model_accepts(cls, header, 1, 0.0)
+            if len(_HEADER_CACHE) >= _HEADER_CACHE_MAX:
+                _HEADER_CACHE.clear()
+            _HEADER_CACHE[key] = verdict
+        verdicts[header] = verdict
+    if not all(verdicts.values()):
+        bad.update(r for r, header in enumerate(headers) if not verdicts.get(header, False))
+    good = [r for r in range(len(rows)) if r not in bad] if bad else range(len(rows))
+    if not good:
+        return bad
+    ref = headers[good[0]]
+    seqs = [cols[_SEQ][r] for r in good] if bad else cols[_SEQ]
+    if not (_model_accepts(cls, ref, min(seqs), 0.0) and _model_accepts(cls, ref, max(seqs), 0.0)):
+        bad.update(good[r] for r in _outside(seqs, lambda s: _model_accepts(cls, ref, s, 0.0)))
+    times = np.fromiter((cols[_TIME][r] for r in good), np.float64, len(good))
+    if not (_model_accepts(cls, ref, 1, float(times.min())) and _model_accepts(cls, ref, 1, float(times.max()))):
+        bad.update(good[r] for r in _outside(times.tolist(), lambda t: _model_accepts(cls, ref, 1, t)))
+    return bad
+
+
+def _assemble(founds: Sequence[Found]) -> tuple[dict[str, LayerBatch], set[int]]:
+    """Every layer of the rows as a LayerBatch, or the rows whose layers break the wire rules."""
+    per: dict[str, list[LayerFields]] = {}
+    members: dict[str, list[int]] = {}
+    for r, found in enumerate(founds):
+        for name, fields in found:
+            if name in per:
+                per[name].append(fields)
+                members[name].append(r)
+            else:
+                per[name], members[name] = [fields], [r]
+    bad: set[int] = set()
+    cells_of = {}
+    for name, layer_rows in per.items():
+        cells, ok = _layer_cells(layer_rows, name == limits.SLIP_LAYER)
+        cells_of[name] = cells
+        if not ok.all():
+            bad.update(members[name][j] for j in np.flatnonzero(~ok).tolist())
+    if bad:
+        return {}, bad
+    out: dict[str, LayerBatch] = {}
+    for name, layer_rows in per.items():
+        cols, checks = _columns(layer_rows, name == limits.SLIP_LAYER)
+        k = cols.pop("k")
+        if not _cells_ok(k, _offsets(cells_of[name]), checks):
+            bad.update(members[name][j] for j in _bad_segments(k, _offsets(cells_of[name]), checks))
+            continue
+        counts = np.zeros(len(founds), np.int64)
+        counts[members[name]] = cells_of[name]
+        out[name] = LayerBatch(_offsets(counts), k, cols)
+    return out, bad
+
+
+def _row_of(msg: _TileBase) -> tuple[tuple[Any, ...], Found]:
+    """A decoded model in the fast path's row form (for payloads the codec accepted after a doubt)."""
+    header = (limits.SCHEMA_VERSION, msg.KIND, msg.mission, msg.agent, int(msg.epoch),
+              (int(msg.tile[0]), int(msg.tile[1])), float(msg.res), int(msg.T), int(msg.seq), float(msg.t),
+              str(msg.gia_support), None)
+    found: Found = [(name, tuple(_bin(getattr(layer, f), d) for f, d in StatsLayer.DTYPES.items()))
+                    for name, layer in msg.layers.items()]
+    if msg.slip is not None:
+        found.append((limits.SLIP_LAYER, tuple(_bin(getattr(msg.slip, f), d) for f, d in SlipLayer.DTYPES.items())))
+    return header, found
+
+
+def decode_tile_batch(payloads: Sequence[Any], cls: type[TileDelta] | type[TileState] = TileDelta) -> TileBatch:
+    """Decode many ``cls`` payloads into columns; a payload is accepted exactly when
+    ``decode_as(payload, cls)`` accepts it, with the same values, else listed in ``errors`` with the
+    WireError ``decode_as`` raises. Never raises for bad input."""
+    rows: list[tuple[Any, ...]] = []
+    where: list[int] = []
+    founds: list[Found] = []
+    doubt: list[int] = []
+    unpackb = msgpack.unpackb
+    for i, payload in enumerate(payloads):
+        if type(payload) is not bytes or len(payload) > limits.MAX_TILE_BYTES:
+            doubt.append(i)
+            continue
+        try:
+            body = unpackb(payload, raw=False, strict_map_key=True, use_list=False)
+        except Exception:
+            doubt.append(i)
+            continue
+        if type(body) is not dict or len(body) != len(_ROW_FIELDS):
+            doubt.append(i)
+            continue
+        try:
+            row = _ROW(body)
+        except KeyError:
+            doubt.append(i)
+            continue
+        found = _scan_layers(row[_LAYERS])
+        if found is None:
+            doubt.append(i)
+            continue
+        rows.append(row)
+        where.append(i)
+        founds.append(found)
+    keep = list(range(len(rows)))
+    if rows:
+        bad = _header_doubts(rows, cls)
+        while True:
+            if bad:
+                doubt += [where[r] for r in keep if r in bad]
+                keep = [r for r in keep if r not in bad]
+            layers, bad = _assemble([founds[r] for r in keep])
+            if not bad:
+                break
+            bad = {keep[j] for j in bad}
+    else:
+        layers = {}
+    errors: list[tuple[int, WireError]] = []
+    accepted: list[tuple[int, tuple[Any, ...], Found]] = []
+    for i in sorted(doubt):
+        try:
+            accepted.append((i, *_row_of(decode_as(payloads[i], cls))))
+        except WireError as err:
+            errors.append((i, err))
+    index = [where[r] for r in keep]
+    headers = [rows[r] for r in keep]
+    if accepted:  # merge in payload order; the codec vouches for these, the checks just pass again
+        merged = sorted([(where[r], rows[r], founds[r]) for r in keep] + accepted, key=lambda e: e[0])
+        index = [e[0] for e in merged]
+        headers = [e[1] for e in merged]
+        layers, _ = _assemble([e[2] for e in merged])
+    cols: list[Any] = [list(col) for col in zip(*headers, strict=True)] or [[] for _ in _ROW_FIELDS]
+    return TileBatch(index, cols[_MISSION], cols[_AGENT], cols[_EPOCH], cols[_TILE], cols[_SEQ], cols[_TIME],
+                     cols[_RES], cols[_GIA], layers, errors)

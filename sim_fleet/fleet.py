@@ -19,7 +19,7 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from sim_fleet.terrain import FrictionPatch
 
@@ -41,7 +41,7 @@ class ScoutJob:
     seed: int = 0
     mission: str = "demo"
     res_m: float = 0.25
-    gia_support: str = "stride"
+    gia_support: Literal["stride", "stance"] = "stride"
     patches: tuple[FrictionPatch, ...] = ()
     out_dir: str | None = None
     record_dir: str | None = None

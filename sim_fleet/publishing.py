@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 from agent.node import AgentNode
 from agent.pipeline import ScoutPipeline
 from agent.settings import AgentSettings
@@ -12,7 +14,7 @@ def open_node(job: ScoutJob, pipeline: ScoutPipeline) -> AgentNode:
     """An open node publishing ``pipeline``'s grid; the caller steps the pipeline and calls ``poll``."""
     settings = AgentSettings(
         mission=job.mission, agent=job.agent, robot=job.robot, connect=list(job.connect),
-        publish_period_s=job.publish_period_s, state_dir=job.state_dir, res_m=job.res_m,
-        gia_support=job.gia_support,
+        publish_period_s=job.publish_period_s, state_dir=Path(job.state_dir) if job.state_dir else None,
+        res_m=job.res_m, gia_support=job.gia_support,
     )
     return AgentNode(settings, pipeline).open()

@@ -7,7 +7,7 @@ the defaults below. Nothing else in sim_fleet reads the environment.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, PydanticBaseSettingsSource, SettingsConfigDict, TomlConfigSettingsSource
@@ -30,7 +30,7 @@ class SimSettings(BaseSettings):
     seed: int = 0
     mission: str = "demo"
     res: float = Field(DEFAULT_RES_M, gt=0)
-    gia_support: str = "stride"
+    gia_support: Literal["stride", "stance"] = "stride"
     connect: list[str] = Field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
     publish: bool = True
     publish_period: float = Field(0.5, gt=0)
