@@ -24,8 +24,11 @@ class SlipConfig(_Config):
     mode: Literal["displacement", "paper"] = "displacement"
     """``paper``: ΔP = ||x_des|| - ||x|| (eq. 2, one-sided; blind to slips that do not bring the foot
     closer to the base origin). ``displacement``: ΔP = ||x_des - x|| (catches slips in any direction)."""
-    eps_p_m: float = Field(default=0.015, gt=0)
-    """Fixed position threshold ε_p (notes: 1-2 cm worked; the paper validated against > 2 cm)."""
+    eps_p_m: float = Field(default=0.0075, gt=0)
+    """Fixed position threshold ε_p. Tuned on the MuJoCo scouts (sim_fleet/bench.py ``SLIP_CASES``: best
+    F1 on the tuning run, at most 1 false onset/min on a patch-free lunar run): 7.5 mm. 5 mm caught more
+    small slips but only with a 50 ms touchdown blank; 1.5 cm missed most slips of 1-2 cm. The paper
+    mode's ΔP (a difference of norms) is smaller for the same slip: its best ε_p there was 2 mm."""
     eps_v_percentile: float = Field(default=95.0, gt=0, le=100)
     """ε_v is this percentile of ΔV over the recent window of non-slip stance samples (all feet)."""
     eps_v_window_s: float = Field(default=1.0, gt=0)
@@ -34,10 +37,17 @@ class SlipConfig(_Config):
     """ε_v is recomputed on this fixed mission-time grid (so results do not depend on batch sizes);
     samples inside one update period use the threshold of the window that ended at its start."""
     eps_v_min: float = Field(default=0.0, ge=0)
-    """Floor of ε_v, and its value while the window holds fewer than ``eps_v_min_samples`` samples."""
+    """Floor of ε_v."""
     eps_v_min_samples: int = Field(default=20, ge=1)
+    """While the window holds fewer samples there is no threshold yet and nothing is flagged (start of
+    a stream: the robot settles onto its feet; on the MuJoCo scouts that drop gave false onsets)."""
     h_mps: float = Field(default=0.05, gt=0)
     """Regulariser h of eq. 1 (m/s): keeps ΔV finite along axes where the desired velocity is ~0."""
+    contact_gap_s: float = Field(default=0.1, ge=0)
+    """Contact losses shorter than this do not end a stance (a sliding foot chatters: in MuJoCo it loses
+    and regains contact every few ms); the bridged samples are not tested and β keeps its value across
+    them. 0 turns bridging off (then the MuJoCo recall of slips > 2 cm fell from 1.0 to 0.06 on the
+    tuning run). 0.1 s is below the shortest swing of the trot (0.17 s); 0.03-0.05 s did almost as well."""
     touchdown_blank_s: float = Field(default=0.02, ge=0)
     """No detection in the first part of a stance: the impact transient is not slip (the MuJoCo ground
     truth ignores the first ~20 ms of a stance too). Blanked samples also feed no elevation."""

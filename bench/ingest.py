@@ -9,7 +9,13 @@ persisted it (decode, validate, merge, persist).
 Phase 2, same run, same payloads: a bare zenoh-python router session in this process whose
 subscriber callback only msgpack-decodes each payload: the ceiling a Python subscriber reaches.
 
-Prints one JSON object: both rates, their ratio, and the server's counters. ``--deltas`` sets N.
+Phase 3: the ingest thread's work alone (``Ingest.process`` on the same payloads, no Zenoh, no store).
+
+Prints one JSON object: the end-to-end rate, the ingest thread's CPU time per delta (its own
+per-thread clock, and the ingest's per-stage counters), the CPU time per delta of every other thread
+of the server process (Zenoh's router and callback threads, the store thread), the bare subscriber's
+rate and its ratio, and the server's counters. The machine may be shared: CPU time per delta is the
+figure to compare between runs, wall rates only within one run. ``--deltas`` sets N.
 """
 
 from __future__ import annotations
@@ -100,6 +106,32 @@ def run_publisher(endpoint: str, n: int, agents: int, tiles: int) -> tuple[Any, 
     return proc, ready, go, done
 
 
+def thread_cpu_s() -> dict[int, tuple[str, float]]:
+    """CPU seconds (user + system) and name of every thread of this process, from /proc (Linux)."""
+    out: dict[int, tuple[str, float]] = {}
+    tick = os.sysconf("SC_CLK_TCK")
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            with open(f"/proc/self/task/{tid}/stat") as f:
+                stat = f.read()
+        except OSError:
+            continue
+        name = stat[stat.index("(") + 1:stat.rindex(")")]
+        fields = stat[stat.rindex(")") + 2:].split()
+        out[int(tid)] = (name, (int(fields[11]) + int(fields[12])) / tick)
+    return out
+
+
+def cpu_by_thread(before: dict[int, tuple[str, float]], after: dict[int, tuple[str, float]],
+                  names: dict[int, str]) -> dict[str, float]:
+    """CPU seconds spent between two snapshots, grouped by our thread names or the OS thread name."""
+    spent: dict[str, float] = {}
+    for tid, (os_name, cpu) in after.items():
+        label = names.get(tid, os_name)
+        spent[label] = spent.get(label, 0.0) + cpu - before.get(tid, (os_name, 0.0))[1]
+    return {k: v for k, v in sorted(spent.items(), key=lambda kv: -kv[1]) if v > 0}
+
+
 def bench_fusion(n: int, agents: int, tiles: int, db: Path) -> dict[str, Any]:
     endpoint = free_endpoint()
     settings = FusionSettings(listen=[endpoint], db=db, ingest_queue=max(65536, n + 1024),
@@ -109,8 +141,12 @@ def bench_fusion(n: int, agents: int, tiles: int, db: Path) -> dict[str, Any]:
         proc, ready, go, _done = run_publisher(endpoint, n, agents, tiles)
         if not ready.wait(120):
             raise RuntimeError("publisher never became ready")
-        first: list[float] = []
-        service.registry.add_listener(lambda _e: first.append(time.perf_counter()) if not first else None)
+        ours = {t.native_id: t.name for t in threading.enumerate() if t.native_id is not None}
+        ingest_ident = service.ingest.thread_id
+        ingest_clock = time.pthread_getcpuclockid(ingest_ident) if ingest_ident is not None else None
+        ingest_cpu0 = time.clock_gettime(ingest_clock) if ingest_clock is not None else 0.0
+        threads0 = thread_cpu_s()
+        stage0 = {k: counters[k] for k in list(counters) if k.startswith("ingest_")}
         cpu0 = time.process_time()
         t0 = time.perf_counter()
         go.set()
@@ -122,16 +158,25 @@ def bench_fusion(n: int, agents: int, tiles: int, db: Path) -> dict[str, Any]:
         service.flush(30)
         t_persisted = time.perf_counter()
         cpu = time.process_time() - cpu0
+        ingest_cpu = time.clock_gettime(ingest_clock) - ingest_cpu0 if ingest_clock is not None else 0.0
+        threads = cpu_by_thread(threads0, thread_cpu_s(), ours)
         proc.join(30)
         applied = counters["deltas_applied"]
+        per = 1e6 / max(applied, 1)
+        stages = {k[len("ingest_"):-len("_cpu_us")]: (counters[k] - stage0.get(k, 0)) / max(applied, 1)
+                  for k in counters if k.startswith("ingest_") and k.endswith("_cpu_us")}
         return {
             "deltas": n, "applied": applied, "dropped": counters["queue_dropped"],
             "gaps": counters["deltas_gap"], "rejected": counters["rejected"],
-            "batches": counters["batches"], "store_commits": counters["store_commits"],
-            "store_rows": counters["store_rows"],
+            "slow_path": counters["deltas_slow_path"],
+            "batches": counters["batches"], "mean_batch": applied / max(counters["batches"], 1),
+            "store_commits": counters["store_commits"], "store_rows": counters["store_rows"],
             "fused_deltas_per_s": applied / (t_merged - t0),
             "fused_persisted_deltas_per_s": applied / (t_persisted - t0),
-            "server_cpu_s_per_delta_us": 1e6 * cpu / max(applied, 1),
+            "ingest_thread_cpu_us_per_delta": ingest_cpu * per,
+            "ingest_stage_cpu_us_per_delta": {k: round(v, 2) for k, v in stages.items()},
+            "server_process_cpu_us_per_delta": cpu * per,
+            "server_thread_cpu_us_per_delta": {k: round(v * per, 2) for k, v in threads.items()},
             "seconds": t_persisted - t0,
         }
 
@@ -146,10 +191,13 @@ def bench_ingest_only(n: int, agents: int, tiles: int, batch: int = 2048) -> dic
     ingest = Ingest(Registry(settings.res, settings.gia_support), settings)
     items = [("delta", key, payload) for key, payload in payloads]
     t0 = time.perf_counter()
+    cpu0 = time.thread_time()
     for i in range(0, n, batch):
         ingest.process(items[i:i + batch])
+    cpu = time.thread_time() - cpu0
     seconds = time.perf_counter() - t0
-    return {"ingest_only_deltas_per_s": n / seconds, "ingest_only_us_per_delta": 1e6 * seconds / n}
+    return {"ingest_only_deltas_per_s": n / seconds, "ingest_only_cpu_us_per_delta": 1e6 * cpu / n,
+            "ingest_only_batch": batch}
 
 
 def bench_bare(n: int, agents: int, tiles: int) -> dict[str, Any]:
@@ -173,13 +221,16 @@ def bench_bare(n: int, agents: int, tiles: int) -> dict[str, Any]:
         proc, ready, go, done = run_publisher(endpoint, n, agents, tiles)
         if not ready.wait(120):
             raise RuntimeError("publisher never became ready")
+        cpu0 = time.process_time()
         t0 = time.perf_counter()
         go.set()
         finished.wait(120) or done.wait(10)
         t1 = stamps[-1] if finished.is_set() else time.perf_counter()
+        cpu = time.process_time() - cpu0
         proc.join(30)
         sub.undeclare()
-    return {"received": count[0], "bare_subscriber_per_s": count[0] / (t1 - t0)}
+    return {"received": count[0], "bare_subscriber_per_s": count[0] / (t1 - t0),
+            "bare_process_cpu_us_per_delta": 1e6 * cpu / max(count[0], 1)}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -27,6 +27,7 @@ import numpy as np
 import numpy.typing as npt
 
 from schemas.cellstats import CellStats
+from schemas.codec import TileBatch
 from schemas.geometry import CELLS_PER_TILE, TILE_CELLS
 from schemas.limits import SLIP_LAYER, STATS_LAYERS
 from schemas.messages import AgentStatus, Pose, TileDelta, TileState, Twist, _TileBase
@@ -52,11 +53,11 @@ class ApplyResult(enum.Enum):
 class LayerColumns:
     """One layer's touched cells of many deltas, concatenated; ``owner[j]`` is the delta of element j.
 
-    ``values`` holds ``n, mean, m2, min, max`` (int64 / float64) for CellStats layers and
-    ``footholds, events`` (int64) for the slip layer.
+    ``values`` holds ``n, mean, m2, min, max`` for CellStats layers and ``footholds, events`` for the
+    slip layer, in any numeric dtype (the wire's u4/f8/f4 as decoded: the merge widens them itself).
     """
 
-    k: IntArray
+    k: npt.NDArray[np.integer[Any]]
     owner: IntArray
     values: dict[str, np.ndarray]
 
@@ -97,43 +98,115 @@ def columns_of(messages: Iterable[_TileBase]) -> DeltaColumns:
         lengths = np.fromiter((k.shape[0] for k in ks), np.int64, len(ks))
         names = SLIP_FIELDS if name == SLIP_LAYER else STATS_FIELDS
         cols.layers[name] = LayerColumns(
-            k=np.concatenate(ks).astype(np.int64),
-            owner=np.repeat(np.asarray(owners, np.int64), lengths),
-            values={f: _as_internal(f, np.concatenate([getattr(layer, f) for layer in found])) for f in names},
-        )
+            k=np.concatenate(ks), owner=np.repeat(np.asarray(owners, np.int64), lengths),
+            values={f: np.concatenate([getattr(layer, f) for layer in found]) for f in names})
     return cols
 
 
-def _as_internal(name: str, values: np.ndarray) -> np.ndarray:
-    """Wire dtypes (u4 counts, f4 extremes) to the CellStats dtypes (int64, float64)."""
-    return values.astype(np.int64 if name in ("n", "footholds", "events") else np.float64)
+def columns_of_batch(batch: TileBatch) -> DeltaColumns:
+    """Columns of a decoded batch (:func:`schemas.codec.decode_tile_batch`), sharing its arrays."""
+    cols = DeltaColumns(agent=batch.agent, epoch=batch.epoch, tile=batch.tile, seq=batch.seq, t=batch.t)
+    for name, layer in batch.layers.items():
+        cols.layers[name] = LayerColumns(k=layer.k, owner=layer.owner(), values=layer.fields)
+    return cols
 
 
 def _accumulate(g: IntArray, values: dict[str, np.ndarray], size: int, slip: bool
                 ) -> tuple[IntArray, dict[str, np.ndarray]]:
-    """Merge entries that share a flat index ``g`` (0 <= g < size) with dense bincounts: the touched
-    indices (sorted) and one merged entry each. CellStats use the parallel update in closed form
-    (``mean = Σ n·mean / Σ n``, ``m2 = Σ m2 + Σ n·(mean - M)²``); slip counters add. O(entries + size),
-    no sort."""
+    """Merge entries that share a flat index ``g`` (0 <= g < size): the touched indices (sorted) and
+    one merged entry each. The indices are first compacted to 0..touched-1 (one boolean mark over
+    ``size``), so every bincount runs over the touched cells only. CellStats use the parallel update
+    in closed form (``mean = Σ n·mean / Σ n``, ``m2 = Σ m2 + Σ n·(mean - M)²``); slip counters add."""
+    mark = np.zeros(size, np.bool_)
+    mark[g] = True
+    touched = np.flatnonzero(mark)
+    count = touched.shape[0]
+    if count == g.shape[0]:  # no index repeats: nothing to merge
+        order = np.argsort(g)
+        return g[order], {f: v[order].astype(np.int64 if f in ("n", *SLIP_FIELDS) else np.float64)
+                          for f, v in values.items()}
+    pos = np.empty(size, np.int64)
+    pos[touched] = np.arange(count)
+    inv = pos[g]
     if slip:
-        fh = np.bincount(g, weights=values["footholds"], minlength=size)
-        ev = np.bincount(g, weights=values["events"], minlength=size)
-        touched = np.flatnonzero((fh > 0) | (ev > 0) | (np.bincount(g, minlength=size) > 0))
-        return touched, {"footholds": fh[touched].astype(np.int64), "events": ev[touched].astype(np.int64)}
-    n_e = values["n"]
-    n = np.bincount(g, weights=n_e, minlength=size)
-    touched = np.flatnonzero(n)
-    n_t = n[touched]
-    mean_full = np.zeros(size)
-    mean_full[touched] = np.bincount(g, weights=n_e * values["mean"], minlength=size)[touched] / n_t
-    dev = values["mean"] - mean_full[g]
-    m2 = np.bincount(g, weights=values["m2"] + n_e * dev * dev, minlength=size)[touched]
-    vmin = np.full(size, np.inf)
-    vmax = np.full(size, -np.inf)
-    np.minimum.at(vmin, g, values["min"])
-    np.maximum.at(vmax, g, values["max"])
-    return touched, {"n": n_t.astype(np.int64), "mean": mean_full[touched], "m2": m2,
-                     "min": vmin[touched], "max": vmax[touched]}
+        return touched, {f: np.bincount(inv, weights=values[f], minlength=count).astype(np.int64)
+                         for f in SLIP_FIELDS}
+    n_e = values["n"].astype(np.float64)  # once: bincount and the products would each cast u4
+    mean_e = values["mean"]
+    n = np.bincount(inv, weights=n_e, minlength=count)
+    mean = np.bincount(inv, weights=n_e * mean_e, minlength=count) / n
+    dev = mean_e - mean[inv]
+    m2 = np.bincount(inv, weights=values["m2"] + n_e * (dev * dev), minlength=count)
+    # in the values' own dtype: ufunc.at is ~30x slower when it must cast (f4 extremes into f8)
+    vmin = np.full(count, np.inf, values["min"].dtype)
+    vmax = np.full(count, -np.inf, values["max"].dtype)
+    np.minimum.at(vmin, inv, values["min"])
+    np.maximum.at(vmax, inv, values["max"])
+    return touched, {"n": n.astype(np.int64), "mean": mean, "m2": m2,
+                     "min": vmin.astype(np.float64), "max": vmax.astype(np.float64)}
+
+
+class _TilePool:
+    """Every tile of a mission map (contributions and fused tiles) as one row of per-field 2-D arrays.
+
+    Each tile's :class:`TileData` is a view of its row, so the read side sees plain TileData while a
+    merge batch reaches every touched cell of every touched tile with one gather/scatter per field
+    (flat index ``row * 1024 + k``) — no per-tile numpy calls. Growing reallocates (doubling) and
+    rebinds the views in place; nothing outside this module holds on to a tile's arrays.
+    """
+
+    def __init__(self, capacity: int = 16) -> None:
+        self.tiles: list[TileData] = []
+        self.arrays: dict[str, dict[str, np.ndarray]] = {}
+        self._allocate(capacity)
+
+    def _allocate(self, capacity: int) -> None:
+        def blank(f: str) -> np.ndarray:
+            fill = {"min": np.inf, "max": -np.inf}.get(f, 0)
+            return np.full((capacity, CELLS_PER_TILE), fill, np.int64 if f in ("n", *SLIP_FIELDS) else np.float64)
+
+        old, used = self.arrays, len(self.tiles)
+        self.arrays = {name: {f: blank(f) for f in STATS_FIELDS} for name in STATS_LAYERS}
+        self.arrays[SLIP_LAYER] = {f: blank(f) for f in SLIP_FIELDS}
+        for name, fields in old.items():
+            for f, a in fields.items():
+                self.arrays[name][f][:used] = a[:used]
+        for row, tile in enumerate(self.tiles):
+            for name, stats in tile.stats.items():
+                for f in STATS_FIELDS:
+                    setattr(stats, f, self.arrays[name][f][row])
+            tile.footholds = self.arrays[SLIP_LAYER]["footholds"][row]
+            tile.events = self.arrays[SLIP_LAYER]["events"][row]
+
+    def new(self) -> tuple[int, TileData]:
+        """A fresh (empty) tile and its row."""
+        row = len(self.tiles)
+        if row == self.arrays[SLIP_LAYER]["footholds"].shape[0]:
+            self._allocate(2 * row)
+        a = self.arrays
+        tile = TileData({name: CellStats(*(a[name][f][row] for f in STATS_FIELDS)) for name in STATS_LAYERS},
+                        a[SLIP_LAYER]["footholds"][row], a[SLIP_LAYER]["events"][row])
+        self.tiles.append(tile)
+        return row, tile
+
+    def merge(self, name: str, idx: IntArray, agg: dict[str, np.ndarray]) -> None:
+        """Merge ``agg`` (one entry per flat index ``idx = row * 1024 + k``, no repeats) into a layer."""
+        fields = self.arrays[name]
+        if name == SLIP_LAYER:
+            for f in SLIP_FIELDS:
+                fields[f].reshape(-1)[idx] += agg[f]
+            return
+        flat = CellStats(*(fields[f].reshape(-1) for f in STATS_FIELDS))
+        flat.merge_at(idx, CellStats(agg["n"], agg["mean"], agg["m2"], agg["min"], agg["max"]))
+
+
+def _overwrite(dst: TileData, src: TileData) -> None:
+    """In place (``dst`` may be a pool view): make ``dst`` equal ``src``."""
+    for name, stats in dst.stats.items():
+        for f in STATS_FIELDS:
+            getattr(stats, f)[...] = getattr(src.stats[name], f)
+    dst.footholds[...] = src.footholds
+    dst.events[...] = src.events
 
 
 # ---- agents -------------------------------------------------------------------------------------
@@ -190,6 +263,8 @@ class Contribution:
     seq: int = 0
     t: float = 0.0
     """Mission time (s) of the newest observation in ``data``."""
+    row: int = -1
+    """``data``'s row in the mission's tile pool."""
 
 
 @dataclass
@@ -217,7 +292,9 @@ class MissionMap:
         self._trail_len = trail_len
         self._contrib: dict[ContribKey, Contribution] = {}
         self._by_tile: dict[TileKey, list[ContribKey]] = {}
+        self._pool = _TilePool()
         self._fused: dict[TileKey, TileData] = {}
+        self._fused_row: dict[TileKey, int] = {}
         self._tile_version: dict[TileKey, int] = {}
         self._changed: set[TileKey] = set()
         self._dirty: set[ContribKey] = set()
@@ -236,77 +313,84 @@ class MissionMap:
     def merge_columns(self, cols: DeltaColumns) -> list[ApplyResult]:
         """Apply deltas in order (seq rules per contribution); merge every accepted one. The caller
         calls :meth:`finish_batch` afterwards."""
-        results: list[ApplyResult] = []
-        slot_of = np.full(len(cols), -1, np.int64)
-        slots: list[ContribKey] = []
+        results = [ApplyResult.APPLIED] * len(cols)
+        keys = [(a, e, t[0], t[1]) for a, e, t in zip(cols.agent, cols.epoch, cols.tile, strict=True)]
+        last_of: dict[ContribKey, int] = {}
         slot_index: dict[ContribKey, int] = {}
-        for i in range(len(cols)):
-            tx, ty = cols.tile[i]
-            key = (cols.agent[i], cols.epoch[i], tx, ty)
-            contrib = self._contrib.get(key)
-            last = contrib.seq if contrib is not None else 0
-            seq = cols.seq[i]
-            info = self.agent(key[0])
-            if seq <= last:
-                results.append(ApplyResult.DUPLICATE)
+        slot_of = [-1] * len(cols)
+        dropped: list[tuple[str, bool]] = []
+        contrib_get = self._contrib.get
+        for i, (key, seq) in enumerate(zip(keys, cols.seq, strict=True)):
+            last = last_of.get(key)
+            if last is None:
+                contrib = contrib_get(key)
+                last = contrib.seq if contrib is not None else 0
+            if seq == last + 1:
+                last_of[key] = seq
+                slot = slot_index.get(key)
+                if slot is None:
+                    slot = slot_index[key] = len(slot_index)
+                slot_of[i] = slot
+                continue
+            last_of[key] = last
+            results[i] = ApplyResult.DUPLICATE if seq <= last else ApplyResult.GAP
+            dropped.append((key[0], seq <= last))
+        for agent, duplicate in dropped:
+            info = self.agent(agent)
+            if duplicate:
                 info.duplicated += 1
-                continue
-            if seq > last + 1:
-                results.append(ApplyResult.GAP)
+            else:
                 info.gaps += 1
-                continue
-            if contrib is None:
-                contrib = self._new_contribution(key)
-            contrib.seq = seq
-            contrib.t = max(contrib.t, cols.t[i])
-            info.applied += 1
-            info.epochs.add(key[1])
-            slot = slot_index.get(key)
-            if slot is None:
-                slot = slot_index[key] = len(slots)
-                slots.append(key)
-            slot_of[i] = slot
-            results.append(ApplyResult.APPLIED)
-        if slots:
-            self._merge_slots(cols, slot_of, slots)
+        if slot_index:
+            slots = list(slot_index)
+            slot_arr = np.asarray(slot_of, np.int64)
+            applied = slot_arr >= 0
+            t_max = np.full(len(slots), -np.inf)
+            np.maximum.at(t_max, slot_arr[applied], np.asarray(cols.t, np.float64)[applied])
+            counts = np.bincount(slot_arr[applied], minlength=len(slots)).tolist()
+            for key, count, t in zip(slots, counts, t_max.tolist(), strict=True):
+                contrib = contrib_get(key) or self._new_contribution(key)
+                contrib.seq = last_of[key]
+                contrib.t = max(contrib.t, t)
+                info = self.agent(key[0])
+                info.applied += count
+                info.epochs.add(key[1])
+            self._merge_slots(cols, slot_arr, slots)
         return results
 
     def _merge_slots(self, cols: DeltaColumns, slot_of: IntArray, slots: list[ContribKey]) -> None:
-        for key in slots:
-            self._dirty.add(key)
-            self._changed.add((key[2], key[3]))
-        size = len(slots) * CELLS_PER_TILE
-        targets = [(self._contrib[key].data, self._fused[(key[2], key[3])]) for key in slots]
+        """Merge the accepted deltas (``slot_of[i]`` = the contribution of delta i, -1 = not applied)
+        into their contributions and fused tiles: per layer, one grouping by ``(contribution, k)``
+        merged into the contributions' pool rows, regrouped by tile into the fused tiles' rows."""
+        tile_slot: dict[TileKey, int] = {}
+        tile_of_slot = np.fromiter((tile_slot.setdefault((key[2], key[3]), len(tile_slot)) for key in slots),
+                                   np.int64, len(slots))
+        self._dirty.update(slots)
+        self._changed.update(tile_slot)
+        contrib_rows = np.fromiter((self._contrib[key].row for key in slots), np.int64, len(slots))
+        fused_rows = np.fromiter((self._fused_row[tile] for tile in tile_slot), np.int64, len(tile_slot))
+        shared = len(tile_slot) < len(slots)
         for name, layer in cols.layers.items():
             elem_slot = slot_of[layer.owner]
             keep = elem_slot >= 0
             if keep.all():
-                values = layer.values
-                g = elem_slot * CELLS_PER_TILE + layer.k
+                values, k = layer.values, layer.k
             else:
                 values = {f: v[keep] for f, v in layer.values.items()}
-                g = elem_slot[keep] * CELLS_PER_TILE + layer.k[keep]
-            if g.shape[0] == 0:
+                k, elem_slot = layer.k[keep], elem_slot[keep]
+            if k.shape[0] == 0:
                 continue
-            touched, agg = _accumulate(g, values, size, slip=name == SLIP_LAYER)
-            bounds = np.searchsorted(touched, np.arange(len(slots) + 1) * CELLS_PER_TILE)
-            k_all = touched % CELLS_PER_TILE
-            for s, (data, fused) in enumerate(targets):
-                lo, hi = int(bounds[s]), int(bounds[s + 1])
-                if lo == hi:
-                    continue
-                idx = k_all[lo:hi]
-                if name == SLIP_LAYER:
-                    fh, ev = agg["footholds"][lo:hi], agg["events"][lo:hi]
-                    data.footholds[idx] += fh
-                    data.events[idx] += ev
-                    fused.footholds[idx] += fh
-                    fused.events[idx] += ev
-                else:
-                    stats = CellStats(agg["n"][lo:hi], agg["mean"][lo:hi], agg["m2"][lo:hi],
-                                      agg["min"][lo:hi], agg["max"][lo:hi])
-                    data.stats[name].merge_at(idx, stats)
-                    fused.stats[name].merge_at(idx, stats)
+            slip = name == SLIP_LAYER
+            touched, agg = _accumulate(elem_slot * CELLS_PER_TILE + k, values, len(slots) * CELLS_PER_TILE, slip)
+            slot, cell = np.divmod(touched, CELLS_PER_TILE)
+            self._pool.merge(name, contrib_rows[slot] * CELLS_PER_TILE + cell, agg)
+            if shared:  # several contributions to one tile: merge them first (associative, exact)
+                touched, agg = _accumulate(tile_of_slot[slot] * CELLS_PER_TILE + cell, agg,
+                                           len(tile_slot) * CELLS_PER_TILE, slip)
+                slot, cell = np.divmod(touched, CELLS_PER_TILE)
+                self._pool.merge(name, fused_rows[slot] * CELLS_PER_TILE + cell, agg)
+            else:
+                self._pool.merge(name, fused_rows[tile_of_slot[slot]] * CELLS_PER_TILE + cell, agg)
 
     def merge_state(self, state: _TileBase) -> bool:
         """A resync reply, keyed by its own (agent, epoch, tile): replaces ``C`` when ``seq > last``."""
@@ -319,7 +403,7 @@ class MissionMap:
             return False
         if contrib is None:
             contrib = self._new_contribution(key)
-        contrib.data = TileData.from_message(state)
+        _overwrite(contrib.data, TileData.from_message(state))
         contrib.seq = int(state.seq)
         contrib.t = float(state.t)
         info = self.agent(state.agent)
@@ -337,7 +421,8 @@ class MissionMap:
         for snap in contributions:
             key = (snap.agent, snap.epoch, snap.tx, snap.ty)
             contrib = self._contrib.get(key) or self._new_contribution(key)
-            contrib.data, contrib.seq, contrib.t = snap.data, snap.seq, snap.t
+            _overwrite(contrib.data, snap.data)
+            contrib.seq, contrib.t = snap.seq, snap.t
             self.agent(snap.agent).epochs.add(snap.epoch)
             tiles.add((snap.tx, snap.ty))
             count += 1
@@ -367,17 +452,19 @@ class MissionMap:
         return out
 
     def _new_contribution(self, key: ContribKey) -> Contribution:
-        contrib = self._contrib[key] = Contribution(TileData())
+        row, data = self._pool.new()
+        contrib = self._contrib[key] = Contribution(data, row=row)
         tile = (key[2], key[3])
         self._by_tile.setdefault(tile, []).append(key)
-        self._fused.setdefault(tile, TileData())
+        if tile not in self._fused:
+            self._fused_row[tile], self._fused[tile] = self._pool.new()
         return contrib
 
     def _recompute_fused(self, tile: TileKey) -> None:
         fused = TileData()
         for key in self._by_tile.get(tile, []):
             fused.merge(self._contrib[key].data)
-        self._fused[tile] = fused
+        _overwrite(self._fused[tile], fused)
 
     # ---- single-message API (tests, REST tools): each call is its own batch ------------------
 
@@ -483,5 +570,5 @@ def merged_tiles(groups: Iterable[dict[TileKey, TileData]]) -> dict[TileKey, Til
 
 __all__ = [
     "STATS_LAYERS", "AgentInfo", "ApplyResult", "Contribution", "ContributionSnapshot", "DeltaColumns",
-    "LayerColumns", "MissionMap", "columns_of", "merged_tiles",
+    "LayerColumns", "MissionMap", "columns_of", "columns_of_batch", "merged_tiles",
 ]

@@ -1,48 +1,38 @@
-"""The ingest thread: drain the bounded queue in batches, decode, validate, merge, notify.
+"""The ingest thread: drain the bounded inbox in batches, decode, validate, merge, notify.
 
-Zenoh callbacks only :meth:`Ingest.offer` ``(kind, key, payload)`` — a non-blocking put that drops and
-counts when the queue is full (a dropped delta is a gap the resync heals; a stalled Zenoh callback
+Zenoh callbacks only :meth:`Ingest.offer` ``(kind, key, payload)`` — a non-blocking append that drops
+and counts when the inbox is full (a dropped delta is a gap the resync heals; a stalled Zenoh callback
 would make the router close our transport, which is far worse). Resync replies come from our own
 worker threads and may wait a little for room (:meth:`Ingest.put_reply`).
 
-One batch, in arrival order: every delta is decoded with :mod:`schemas.codec` and checked against its
-key and its mission (``res``, ``gia_support``); runs of deltas merge together through
-:meth:`MissionMap.merge_columns` (a state reply in between first flushes the run, so seq order is
-kept). Statuses are looked at after the batch's merges, so the deltas ahead of them in the queue
-count as applied before anti-entropy compares digests. Then, outside the lock: ``fused/updates`` per
-changed mission, listener events, and resync requests for gaps and lagging digests.
+One batch, in arrival order: runs of deltas are decoded together by
+:func:`schemas.codec.decode_tile_batch` (columns, no per-delta objects; it accepts exactly what
+``codec.decode`` accepts), checked against their keys and missions (``res``, ``gia_support``) and
+merged through :meth:`MissionMap.merge_columns`; a state reply in between first flushes the run, so
+seq order is kept. Statuses are looked at after the batch's merges, so the deltas ahead of them in the
+queue count as applied before anti-entropy compares digests. Then, outside the lock: ``fused/updates``
+per changed mission, listener events, and resync requests for gaps and lagging digests.
 
 Every rejected message is counted as ``rejected_<reason>`` and kept as a dead letter; nothing a peer
-sends can stop this loop.
+sends can stop this loop. CPU time per stage is counted too (``ingest_*_cpu_us``, thread time).
 """
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import math
-import queue
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import msgpack
-import numpy as np
-
 from fusion_server.errors import RejectedMessage
-from fusion_server.fused_map import (
-    SLIP_FIELDS,
-    STATS_FIELDS,
-    ApplyResult,
-    DeltaColumns,
-    LayerColumns,
-    MissionMap,
-)
+from fusion_server.fused_map import ApplyResult, MissionMap, columns_of_batch
 from fusion_server.registry import Registry
 from fusion_server.settings import FusionSettings
-from schemas import codec, keys, limits
+from schemas import codec, keys
+from schemas.codec import TileBatch
 from schemas.errors import WireError
 from schemas.messages import AgentStatus, TileDelta, TileState, _TileBase
 
@@ -70,144 +60,58 @@ class BatchOutcome:
     rejected: int = 0
 
 
-# ---- the hot path: deltas straight from msgpack into columns ---------------------------------------
-#
-# ``codec.decode`` builds pydantic models (tens of µs a delta); at tens of thousands of deltas per
-# second that alone would exceed the budget. A well-formed delta is therefore read here straight into
-# batch columns, with exactly the codec's checks, the array ones vectorised over the whole batch. The
-# fast path only ever *accepts*: a delta it has any doubt about (wrong type, odd field, a bad value
-# found by the batch checks) goes through ``codec.decode`` instead, which accepts it or raises the
-# canonical WireError. So what is accepted is a subset of what the codec accepts, with the same values
-# (tests/fusion_server/test_ingest.py checks both directions on mutated payloads).
-
-_ALLOWED = frozenset({"v", "kind", "mission", "agent", "epoch", "tile", "res", "T", "seq", "t",
-                      "gia_support", "layers"})
-_REQUIRED = frozenset({"v", "kind", "mission", "agent", "epoch", "tile", "res", "seq", "t"})
-_STATS_BYTES = {"k": 2, "n": 4, "mean": 8, "m2": 8, "min": 4, "max": 4}
-_SLIP_BYTES = {"k": 2, "footholds": 4, "events": 4}
-_STATS_KEYS = frozenset(_STATS_BYTES)
-_SLIP_KEYS = frozenset(_SLIP_BYTES)
-_WIRE_DTYPES = {"k": "<u2", "n": "<u4", "mean": "<f8", "m2": "<f8", "min": "<f4", "max": "<f4",
-                "footholds": "<u4", "events": "<u4"}
-_INTERNAL = {"n": np.int64, "footholds": np.int64, "events": np.int64}
+KeyIds = tuple[str, str, tuple[int, int]]
+"""``(mission, agent, tile)`` of a delta key."""
+_KEY_CACHE_MAX = 100_000
+_KEY_ID_NAMES = ("mission", "agent", "tile")
 
 
-@dataclass
-class WireDelta:
-    """One delta of a run: header fields and, per layer, its field buffers in wire dtypes."""
+class Inbox:
+    """The bounded FIFO between Zenoh's callback threads and the ingest thread.
 
-    key: str
-    payload: bytes
-    agent: str
-    epoch: int
-    tile: tuple[int, int]
-    seq: int
-    t: float
-    layers: dict[str, dict[str, Any]]
-    sizes: dict[str, int]
-    checked: bool
-    """True when the codec built it (arrays already validated)."""
+    A deque (``append`` and ``popleft`` are atomic under the GIL) and an Event that wakes the
+    consumer: well under a µs per message on the callback thread, where ``queue.Queue``'s lock and
+    condition cost several (and the callback thread shares the GIL with the ingest). The bound is
+    approximate by at most the number of concurrent producers.
+    """
 
+    def __init__(self, maxsize: int) -> None:
+        self.maxsize = maxsize
+        self._items: deque[Item] = deque()
+        self._ready = threading.Event()
 
-def fast_delta(key: str, payload: bytes, parsed: keys.ParsedKey, res_m: float, gia: str) -> WireDelta | None:
-    """A delta that passes every header and size check of the codec and the ingest, else None."""
-    if len(payload) > limits.MAX_TILE_BYTES or parsed.kind != "delta" or parsed.tile is None:
-        return None
-    try:
-        body = msgpack.unpackb(payload, raw=False, strict_map_key=True, use_list=True)
-    except Exception:
-        return None
-    if type(body) is not dict or not (body.keys() <= _ALLOWED and body.keys() >= _REQUIRED):
-        return None
-    v, epoch, seq, tile, res, t = body["v"], body["epoch"], body["seq"], body["tile"], body["res"], body["t"]
-    if (type(v) is not int or v != limits.SCHEMA_VERSION or body["kind"] != "tile_delta"
-            or body["mission"] != parsed.mission or body["agent"] != parsed.agent  # key ids are valid ids
-            or type(body["mission"]) is not str or type(body["agent"]) is not str or body["agent"] == "fused"
-            or type(epoch) is not int or not 0 <= epoch <= _MAX_DB_INT
-            or type(seq) is not int or not 1 <= seq <= _MAX_DB_INT
-            or type(tile) is not list or len(tile) != 2 or type(tile[0]) is not int or type(tile[1]) is not int
-            or (tile[0], tile[1]) != parsed.tile
-            or abs(tile[0]) > limits.MAX_TILE_COORD or abs(tile[1]) > limits.MAX_TILE_COORD
-            or type(res) is not float or res != res_m
-            or type(t) is not float or not math.isfinite(t)):
-        return None
-    big_t = body.get("T", 32)
-    if type(big_t) is not int or big_t != 32 or body.get("gia_support", "stride") != gia:
-        return None
-    layers = body.get("layers", {})
-    if type(layers) is not dict:
-        return None
-    sizes: dict[str, int] = {}
-    for name, raw in layers.items():
-        if type(raw) is not dict:
-            return None
-        if name == limits.SLIP_LAYER:
-            widths, names = _SLIP_BYTES, _SLIP_KEYS
-        elif name in limits.STATS_LAYERS:
-            widths, names = _STATS_BYTES, _STATS_KEYS
-        else:
-            return None
-        if raw.keys() != names:
-            return None
-        k = raw["k"]
-        if type(k) is not bytes or len(k) & 1:
-            return None
-        size = len(k) >> 1
-        if not 1 <= size <= limits.MAX_CELLS_PER_LAYER:
-            return None
-        for field_name, width in widths.items():
-            value = raw[field_name]
-            if type(value) is not bytes or len(value) != width * size:
-                return None
-        sizes[name] = size
-    return WireDelta(key, payload, parsed.agent or "", epoch, parsed.tile, seq, t, layers, sizes, False)
+    def put_nowait(self, item: Item) -> bool:
+        if len(self._items) >= self.maxsize:
+            return False
+        self._items.append(item)
+        if not self._ready.is_set():
+            self._ready.set()
+        return True
 
+    def put(self, item: Item, timeout_s: float) -> bool:
+        """Append, waiting up to ``timeout_s`` for room."""
+        deadline = time.monotonic() + timeout_s
+        while not self.put_nowait(item):
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.001)
+        return True
 
-def wire_of_model(key: str, payload: bytes, d: TileDelta) -> WireDelta:
-    """A codec-validated delta in the same form (its arrays are in wire dtypes already)."""
-    layers: dict[str, dict[str, Any]] = {}
-    sizes: dict[str, int] = {}
-    for name, layer in d.layers.items():
-        layers[name] = {f: np.ascontiguousarray(getattr(layer, f)) for f in _STATS_BYTES}
-        sizes[name] = int(layer.k.shape[0])
-    if d.slip is not None:
-        layers[limits.SLIP_LAYER] = {f: np.ascontiguousarray(getattr(d.slip, f)) for f in _SLIP_BYTES}
-        sizes[limits.SLIP_LAYER] = int(d.slip.k.shape[0])
-    return WireDelta(key, payload, d.agent, int(d.epoch), (int(d.tile[0]), int(d.tile[1])), int(d.seq),
-                     float(d.t), layers, sizes, True)
+    def take(self, max_items: int, timeout_s: float) -> list[Item]:
+        """Up to ``max_items`` in arrival order, waiting up to ``timeout_s`` for the first."""
+        items = self._items
+        if not items:
+            self._ready.clear()
+            if not items:  # a producer that appended before the clear is seen here, one after it sets
+                self._ready.wait(timeout_s)
+        popleft = items.popleft
+        return [popleft() for _ in range(min(len(items), max_items))]
 
+    def qsize(self) -> int:
+        return len(self._items)
 
-def build_columns(run: list[WireDelta]) -> tuple[DeltaColumns, set[int]]:
-    """Columns of a run, and the indices of unchecked deltas whose arrays break the wire rules
-    (k not strictly increasing or >= 1024, n < 1, non-finite floats): those must not be merged."""
-    cols = DeltaColumns(agent=[d.agent for d in run], epoch=[d.epoch for d in run],
-                        tile=[d.tile for d in run], seq=[d.seq for d in run], t=[d.t for d in run])
-    bad: set[int] = set()
-    for name in (*limits.STATS_LAYERS, limits.SLIP_LAYER):
-        members = [i for i, d in enumerate(run) if name in d.layers]
-        if not members:
-            continue
-        lengths = np.fromiter((run[i].sizes[name] for i in members), np.int64, len(members))
-        owner = np.repeat(np.asarray(members, np.int64), lengths)
-        names = ("k", *SLIP_FIELDS) if name == limits.SLIP_LAYER else ("k", *STATS_FIELDS)
-        wire = {f: np.frombuffer(b"".join([run[i].layers[name][f] for i in members]), _WIRE_DTYPES[f])
-                for f in names}
-        k = wire["k"].astype(np.int64)
-        starts = np.zeros(k.shape[0], dtype=bool)
-        starts[np.cumsum(lengths[:-1])] = True
-        starts[0] = True
-        wrong = k >= limits.MAX_CELLS_PER_LAYER
-        wrong[1:] |= (k[1:] <= k[:-1]) & ~starts[1:]
-        if name != limits.SLIP_LAYER:
-            wrong |= wire["n"] == 0
-            for f in ("mean", "m2", "min", "max"):
-                wrong |= ~np.isfinite(wire[f])
-        if wrong.any():
-            bad.update(int(i) for i in np.unique(owner[wrong]) if not run[int(i)].checked)
-        cols.layers[name] = LayerColumns(
-            k=k, owner=owner,
-            values={f: wire[f].astype(_INTERNAL.get(f, np.float64)) for f in names if f != "k"})
-    return cols, bad
+    def empty(self) -> bool:
+        return not self._items
 
 
 class Ingest:
@@ -218,7 +122,9 @@ class Ingest:
                  ) -> None:
         self.registry = registry
         self.settings = settings
-        self.queue: queue.Queue[Item] = queue.Queue(maxsize=settings.ingest_queue)
+        self.queue = Inbox(settings.ingest_queue)
+        self._key_ids: dict[str, KeyIds] = {}
+        """Parsed delta keys (a key repeats for every delta of its tile)."""
         self._publish = publish_updates
         self._resync = request_resync
         self._thread: threading.Thread | None = None
@@ -239,26 +145,23 @@ class Ingest:
     # ---- producers ----------------------------------------------------------------------------
 
     def offer(self, kind: str, key: str, payload: bytes) -> bool:
-        """Non-blocking enqueue from a Zenoh callback; False (counted) when the queue is full."""
-        try:
+        """Non-blocking enqueue from a Zenoh callback; False (counted) when the inbox is full."""
+        if self.idle.is_set():
             self.idle.clear()
-            self.queue.put_nowait((kind, key, payload))
+        if self.queue.put_nowait((kind, key, payload)):
             return True
-        except queue.Full:
-            self.registry.counters["queue_dropped"] += 1
-            self.registry.counters[f"queue_dropped_{kind}"] += 1
-            return False
+        self.registry.counters["queue_dropped"] += 1
+        self.registry.counters[f"queue_dropped_{kind}"] += 1
+        return False
 
     def put_reply(self, key: str, payload: bytes, timeout_s: float = 1.0) -> bool:
         """Enqueue a resync reply, waiting up to ``timeout_s`` for room."""
-        try:
-            self.idle.clear()
-            self.queue.put(("state", key, payload), timeout=timeout_s)
+        self.idle.clear()
+        if self.queue.put(("state", key, payload), timeout_s):
             return True
-        except queue.Full:
-            self.registry.counters["queue_dropped"] += 1
-            self.registry.counters["queue_dropped_state"] += 1
-            return False
+        self.registry.counters["queue_dropped"] += 1
+        self.registry.counters["queue_dropped_state"] += 1
+        return False
 
     # ---- thread -------------------------------------------------------------------------------
 
@@ -270,10 +173,14 @@ class Ingest:
         """Process what is queued, then end the thread."""
         if self._thread is None:
             return
-        with contextlib.suppress(queue.Full):
-            self.queue.put(_STOP, timeout=timeout_s)
+        self.queue.put(_STOP, timeout_s)
         self._thread.join(timeout_s)
         self._thread = None
+
+    @property
+    def thread_id(self) -> int | None:
+        """The ingest thread's ident (for per-thread CPU clocks), None when not running."""
+        return self._thread.ident if self._thread is not None else None
 
     def wait_idle(self, timeout_s: float) -> bool:
         """True once the queue is drained and the last batch finished (or False after the timeout)."""
@@ -287,21 +194,14 @@ class Ingest:
     def _run(self) -> None:
         batch_max = self.settings.ingest_batch
         while True:
-            try:
-                first = self.queue.get(timeout=0.2)
-            except queue.Empty:
+            items = self.queue.take(batch_max, 0.2)
+            if not items:
                 if self.queue.empty():
                     self.idle.set()
                 continue
-            items = [first]
-            while len(items) < batch_max:
-                try:
-                    items.append(self.queue.get_nowait())
-                except queue.Empty:
-                    break
-            stop = any(item[0] == "stop" for item in items)
+            stop = _STOP in items
             try:
-                self.process([item for item in items if item[0] != "stop"])
+                self.process([item for item in items if item is not _STOP] if stop else items)
             except Exception:  # a bug must not end the ingest: count, log, go on
                 self.registry.counters["ingest_errors"] += 1
                 log.exception("ingest batch failed")
@@ -314,27 +214,30 @@ class Ingest:
 
     def process(self, items: list[Item]) -> BatchOutcome:
         """Decode, validate and merge one batch; then publish, notify and ask for resyncs."""
+        cpu0 = time.thread_time_ns()
         out = BatchOutcome()
         counters = self.registry.counters
-        runs: dict[str, list[WireDelta]] = {}
         statuses: list[AgentStatus] = []
         gaps: list[tuple[str, str, int, int]] = []
         now = time.time()
         with self.registry.lock:
             counters["batches"] += 1
             touched: set[str] = set()
+            run_keys: list[str] = []
+            run_payloads: list[bytes] = []
             for kind, key, payload in items:
+                if kind == "delta":
+                    run_keys.append(key)
+                    run_payloads.append(payload)
+                    continue
+                if run_keys:  # a state reply must see the deltas queued ahead of it
+                    self._flush_deltas(run_keys, run_payloads, gaps, touched, out, now)
+                    run_keys, run_payloads = [], []
                 try:
-                    if kind == "delta":
-                        counters["deltas_received"] += 1
-                        parsed = keys.parse(key)
-                        wire = self._wire_delta(key, payload, parsed)  # raises before a run exists
-                        runs.setdefault(parsed.mission, []).append(wire)
-                    elif kind == "state":
+                    if kind == "state":
                         counters["resync_replies"] += 1
                         s = self._checked_tile(key, payload, TileState, "state")
                         mm = self._mission_for(s)
-                        self._flush_run(mm, runs.pop(s.mission, []), gaps, out, now)
                         touched.add(mm.mission)
                         if mm.merge_state(s):
                             counters["resync_applied"] += 1
@@ -351,12 +254,8 @@ class Ingest:
                         raise RejectedMessage("kind", f"unknown queue item kind {kind!r}")
                 except (WireError, RejectedMessage, keys.KeyExprError) as err:
                     self._reject(key, payload, err, now, out)
-            for mission, run in runs.items():
-                if not run:
-                    continue
-                mm = self.registry.mission(mission) or self._create(mission)
-                self._flush_run(mm, run, gaps, out, now)
-                touched.add(mission)
+            if run_keys:
+                self._flush_deltas(run_keys, run_payloads, gaps, touched, out, now)
             for status in statuses:
                 self._take_status(status, now, out)
             self._adopt_orphans(now, out)
@@ -367,7 +266,10 @@ class Ingest:
                     out.updates[mission] = (mm.version, tiles)
             for m, a, tx, ty in gaps:
                 out.resync.add((m, a, tx, ty))
+        cpu1 = time.thread_time_ns()
         self._after_batch(out)
+        counters["ingest_notify_cpu_us"] += (time.thread_time_ns() - cpu1) // 1000
+        counters["ingest_batch_cpu_us"] += (time.thread_time_ns() - cpu0) // 1000
         return out
 
     def _reject(self, key: str, payload: bytes, err: Exception, now: float, out: BatchOutcome) -> None:
@@ -377,17 +279,6 @@ class Ingest:
         letter = self.registry.add_dead_letter(
             reason, key, payload, str(message), self.settings.dead_letter_head_bytes, now)
         self.pending_dead.append(letter)
-
-    def _wire_delta(self, key: str, payload: bytes, parsed: keys.ParsedKey) -> WireDelta:
-        """The fast path when it applies, else the codec (which accepts it or raises why not)."""
-        mm = self.registry.mission(parsed.mission)
-        res_m = mm.res_m if mm is not None else self.registry.default_res_m
-        gia = mm.gia_support if mm is not None else self.registry.default_gia_support
-        fast = fast_delta(key, payload, parsed, res_m, gia)
-        if fast is not None:
-            return fast
-        self.registry.counters["deltas_slow_path"] += 1
-        return wire_of_model(key, payload, self._checked_tile(key, payload, TileDelta, "delta"))
 
     def _after_batch(self, out: BatchOutcome) -> None:
         for mission, (version, tiles) in out.updates.items():
@@ -447,40 +338,103 @@ class Ingest:
     def _mission_for(self, msg: _TileBase) -> MissionMap:
         return self.registry.mission(msg.mission) or self._create(msg.mission)
 
-    def _flush_run(self, mm: MissionMap, run: list[WireDelta], gaps: list[tuple[str, str, int, int]],
-                   out: BatchOutcome, now: float) -> None:
-        if not run:
-            return
+    def _delta_key_ids(self, key: str) -> KeyIds | RejectedMessage | keys.KeyExprError:
+        """``(mission, agent, tile)`` of a delta key, or why the key cannot carry a delta."""
+        try:
+            parsed = keys.parse(key)
+        except keys.KeyExprError as err:
+            return err
+        if parsed.kind != "delta" or parsed.agent is None or parsed.tile is None:
+            return RejectedMessage("mismatch", f"a TileDelta on a {parsed.kind} key")
+        ids = (parsed.mission, parsed.agent, parsed.tile)
+        if len(self._key_ids) >= _KEY_CACHE_MAX:
+            self._key_ids.clear()
+        self._key_ids[key] = ids
+        return ids
+
+    def _flush_deltas(self, run_keys: list[str], run_payloads: list[bytes], gaps: list[tuple[str, str, int, int]],
+                      touched: set[str], out: BatchOutcome, now: float) -> None:
+        """Decode, check and merge a run of deltas (in arrival order)."""
         counters = self.registry.counters
-        cols, bad = build_columns(run)
-        if bad:  # the codec decides about those: a WireError (dead letter) or, if valid, a model
-            kept: list[WireDelta] = []
-            for i, d in enumerate(run):
-                if i not in bad:
-                    kept.append(d)
+        counters["deltas_received"] += len(run_keys)
+        cpu0 = time.thread_time_ns()
+        ids: list[Any] = list(map(self._key_ids.get, run_keys))
+        if None in ids:  # a new key (or a bad one): parse it, reject what no delta may use
+            for j, key in enumerate(run_keys):
+                if ids[j] is None:
+                    ids[j] = self._delta_key_ids(key)
+            bad = [j for j, got in enumerate(ids) if not isinstance(got, tuple)]
+            for j in bad:
+                self._reject(run_keys[j], run_payloads[j], ids[j], now, out)
+            if bad:
+                good = [j for j, got in enumerate(ids) if isinstance(got, tuple)]
+                run_keys = [run_keys[j] for j in good]
+                run_payloads = [run_payloads[j] for j in good]
+                ids = [ids[j] for j in good]
+        batch = codec.decode_tile_batch(run_payloads, TileDelta)
+        counters["deltas_slow_path"] += len(batch.slow)
+        for j, err in batch.errors:
+            self._reject(run_keys[j], run_payloads[j], err, now, out)
+        cpu1 = time.thread_time_ns()
+        batch = self._agreeing(batch, run_keys, run_payloads, ids, now, out)
+        cpu2 = time.thread_time_ns()
+        missions = set(batch.mission)
+        for mission in sorted(missions):
+            part = batch if len(missions) == 1 else batch.subset(
+                [r for r, m in enumerate(batch.mission) if m == mission])
+            mm = self.registry.mission(mission) or self._create(mission)
+            results = mm.merge_columns(columns_of_batch(part))
+            applied, duplicate = results.count(ApplyResult.APPLIED), results.count(ApplyResult.DUPLICATE)
+            counters["deltas_applied"] += applied
+            counters["deltas_duplicate"] += duplicate
+            counters["deltas_gap"] += len(results) - applied - duplicate
+            out.applied += applied
+            if applied + duplicate < len(results):
+                gaps.extend((mission, part.agent[r], *part.tile[r])
+                            for r, result in enumerate(results) if result is ApplyResult.GAP)
+            for agent in set(part.agent):
+                mm.agent(agent).last_seen = now
+            touched.add(mission)
+        cpu3 = time.thread_time_ns()
+        counters["ingest_decode_cpu_us"] += (cpu1 - cpu0) // 1000
+        counters["ingest_check_cpu_us"] += (cpu2 - cpu1) // 1000
+        counters["ingest_merge_cpu_us"] += (cpu3 - cpu2) // 1000
+
+    def _agreeing(self, batch: TileBatch, run_keys: list[str], run_payloads: list[bytes], ids: list[KeyIds],
+                  now: float, out: BatchOutcome) -> TileBatch:
+        """The rows that agree with their key (mission, agent, tile), fit the store (epoch, seq) and
+        their mission (res, gia_support); the others are rejected, in that order of checks."""
+        rejected: dict[int, RejectedMessage] = {}
+        got = list(zip(batch.mission, batch.agent, batch.tile, strict=True))
+        want = [ids[i] for i in batch.index]
+        if got != want:
+            for r, (g, w) in enumerate(zip(got, want, strict=True)):
+                if g != w:
+                    f = next(f for f in range(3) if g[f] != w[f])
+                    rejected[r] = RejectedMessage("mismatch", f"payload {_KEY_ID_NAMES[f]} {g[f]!r} != key's {w[f]!r}")
+        if max(batch.epoch, default=0) > _MAX_DB_INT or max(batch.seq, default=0) > _MAX_DB_INT:
+            for r, (epoch, seq) in enumerate(zip(batch.epoch, batch.seq, strict=True)):
+                if r not in rejected and (epoch > _MAX_DB_INT or seq > _MAX_DB_INT):
+                    rejected[r] = RejectedMessage("limit", f"epoch/seq above {_MAX_DB_INT}")
+        for mission in set(batch.mission):
+            mm = self.registry.mission(mission)
+            res_m = mm.res_m if mm is not None else self.registry.default_res_m
+            gia = mm.gia_support if mm is not None else self.registry.default_gia_support
+            if batch.res.count(res_m) == len(batch) and batch.gia_support.count(gia) == len(batch):
+                continue
+            for r, (m, res, policy) in enumerate(zip(batch.mission, batch.res, batch.gia_support, strict=True)):
+                if m != mission or r in rejected:
                     continue
-                counters["deltas_slow_path"] += 1
-                try:
-                    kept.append(wire_of_model(d.key, d.payload,
-                                              self._checked_tile(d.key, d.payload, TileDelta, "delta")))
-                except (WireError, RejectedMessage, keys.KeyExprError) as err:
-                    self._reject(d.key, d.payload, err, now, out)
-            run = kept
-            if not run:
-                return
-            cols, _ = build_columns(run)
-        results = mm.merge_columns(cols)
-        for d, result in zip(run, results, strict=True):
-            if result is ApplyResult.APPLIED:
-                counters["deltas_applied"] += 1
-                out.applied += 1
-            elif result is ApplyResult.DUPLICATE:
-                counters["deltas_duplicate"] += 1
-            else:
-                counters["deltas_gap"] += 1
-                gaps.append((mm.mission, d.agent, d.tile[0], d.tile[1]))
-        for agent in {d.agent for d in run}:
-            mm.agent(agent).last_seen = now
+                if res != res_m:
+                    rejected[r] = RejectedMessage("mismatch", f"res {res} != the mission's {res_m}")
+                elif policy != gia:
+                    rejected[r] = RejectedMessage("mismatch", f"gia_support {policy!r} != the mission's {gia!r}")
+        if not rejected:
+            return batch
+        for r, err in sorted(rejected.items()):
+            i = batch.index[r]
+            self._reject(run_keys[i], run_payloads[i], err, now, out)
+        return batch.subset([r for r in range(len(batch)) if r not in rejected])
 
     def _take_status(self, status: AgentStatus, now: float, out: BatchOutcome) -> None:
         mm = self.registry.mission(status.mission)

@@ -31,6 +31,40 @@ STAND_S = 1.0
 LUNAR_ROUTES = ("direct", "via-a", "via-b")
 SLIP_PATCH = FrictionPatch(-1.5, -1.0, 1.5, 1.0, mu=0.1)
 """Low-friction patch across the flat route (x from -1.5 to 1.5 m), for the slip-detection figures."""
+SLIP_CASES: tuple[dict[str, Any], ...] = (
+    # Tuning. A slip that matters needs tangential force: a μ 0.3 patch over the ascending 10° run
+    # (tan 10° = 0.18; the stance QP assumes μ 0.5, so the feet ask for more than the patch gives).
+    # A patch with μ below tan α across a whole run is impassable (every foot on it at once: the
+    # scout slides and falls within 2 s, for ramp:10 at μ 0.12-0.25 and ramp:15 at μ 0.2-0.35).
+    {"name": "ramp10-up-mu030", "role": "tuning", "terrain": "ramp:10", "route": "-6,0;6,0",
+     "patch": FrictionPatch(-4.2, -1.0, -1.8, 1.0, mu=0.3), "duration_s": 32.0},
+    {"name": "lunar3-direct", "role": "tuning (false positives, no patch)", "terrain": "lunar:3",
+     "route": "direct", "patch": None, "duration_s": 60.0},
+    # Validation: other slope direction, other angle, a strip with μ below tan α (only one pair of feet
+    # on it at a time, so the scout gets across), flat ground, and a second lunar field.
+    {"name": "ramp10-down-mu030", "role": "validation", "terrain": "ramp:10", "route": "0,0;6,0",
+     "patch": FrictionPatch(1.8, -1.0, 4.2, 1.0, mu=0.3), "duration_s": 22.0},
+    {"name": "ramp15-up-strip-mu020", "role": "validation", "terrain": "ramp:15", "route": "-6,0;6,0",
+     "patch": FrictionPatch(-3.4, -1.0, -3.0, 1.0, mu=0.2), "duration_s": 32.0},
+    {"name": "ramp10-down-strip-mu012", "role": "validation", "terrain": "ramp:10", "route": "0,0;6,0",
+     "patch": FrictionPatch(2.8, -1.0, 3.2, 1.0, mu=0.12), "duration_s": 22.0},
+    {"name": "flat-mu010", "role": "validation", "terrain": "flat", "route": "direct", "patch": SLIP_PATCH,
+     "duration_s": 50.0},
+    {"name": "lunar5-direct", "role": "validation (no patch)", "terrain": "lunar:5", "route": "direct",
+     "patch": None, "duration_s": 60.0},
+)
+"""Slip-detection runs of ``run_accuracy`` (laikago, 0.2 m/s, 500 Hz; ``--quick``: the first and
+``flat-mu010``, 30 s each). The detector's defaults (agent.config.SlipConfig) were chosen on the tuning
+runs only (a grid over ε_p, h, percentile, window, touchdown blank and contact gap: best F1 on
+``ramp10-up-mu030`` with at most 1 false onset per minute on ``lunar3-direct``); the others validate."""
+SLIP_QUICK = ("ramp10-up-mu030", "flat-mu010")
+SLIP_MODE_OVERRIDES: dict[str, dict[str, Any]] = {"paper": {"eps_p_m": 0.002}, "displacement": {}}
+"""SlipConfig fields changed per detector mode. The paper's ΔP = ||x_des|| - ||x|| is a fraction of the
+slip's length (only its component along the foot's position vector), so that mode gets its own ε_p, the
+best of the same grid on the same tuning runs; everything else is the defaults."""
+SLIP_ACCEPT_RECALL = 0.5
+SLIP_ACCEPT_PRECISION = 0.5
+"""Issue acceptance: flag at least half of the truth events with precision >= 0.5."""
 
 
 def _job(name: str, out: Path, **kw: Any) -> ScoutJob:
@@ -76,28 +110,76 @@ def _walk_row(s: dict[str, Any]) -> dict[str, Any]:
 
 
 def run_accuracy(out: Path, quick: bool) -> dict[str, Any]:
-    """Elevation RMSE on ramp:15 at 0.4 m; slip precision/recall across a low-friction patch."""
-    from agent.config import AgentConfig
+    """Elevation RMSE on ramp:15 at 0.4 m; slip precision / recall of both detector modes on
+    ``SLIP_CASES`` against the truth events of ``sim_fleet.evaluate`` (printed as a table too)."""
+    from agent.config import AgentConfig, SlipConfig
     from agent.grid import LocalGrid
     from agent.kinematics import RobotModel
-    from sim_fleet.evaluate import elevation_score, slip_scores
+    from sim_fleet import evaluate
     from sim_fleet.terrain import make_terrain
 
     rec = out / "records"
     ramp = _job("acc-ramp15", out, terrain="ramp:15", route_name="direct", duration_s=70.0, res_m=0.4)
-    slip = _job("acc-slip", out, terrain="flat", route_name="direct", duration_s=30.0 if quick else 50.0,
-                patches=(SLIP_PATCH,), record_dir=str(rec), stop_at_goal=False)
-    run_fleet(_routes([ramp, slip]), progress=True)
+    cases = [c for c in SLIP_CASES if not quick or c["name"] in SLIP_QUICK]
+    jobs = [_job(f"acc-{c['name']}", out, terrain=c["terrain"], route_name=c["route"],
+                 duration_s=30.0 if quick else c["duration_s"], patches=(c["patch"],) if c["patch"] else (),
+                 record_dir=str(rec), stop_at_goal=False) for c in cases]
+    summaries = run_fleet(_routes([ramp, *jobs]), progress=True, workers=2)
     grid = LocalGrid.load(Path(ramp.out_dir or "") / ramp.agent / "grid.npz")
-    elev = elevation_score(grid, make_terrain("ramp:15"))
+    elev = evaluate.elevation_score(grid, make_terrain("ramp:15"))
     robot = RobotModel.load("laikago")
-    scores = slip_scores(rec / f"{slip.agent}.proprio", Path(slip.out_dir or "") / slip.agent / "truth.npz",
-                         robot, AgentConfig(mission="bench", agent=slip.agent, robot="laikago"))
-    return {
+    slip_cases: dict[str, Any] = {}
+    for case, job, summary in zip(cases, jobs, summaries[1:], strict=True):
+        truth_path = Path(job.out_dir or "") / job.agent / "truth.npz"
+        events, _ = evaluate.events_from_truth_file(truth_path)
+        scores = evaluate.slip_scores(rec / f"{job.agent}.proprio", truth_path, robot,
+                                      AgentConfig(mission="bench", agent=job.agent, robot="laikago"),
+                                      SLIP_MODE_OVERRIDES)
+        patch = case["patch"]
+        slip_cases[case["name"]] = {
+            "role": case["role"], "terrain": case["terrain"], "route": case["route"],
+            "patch": [patch.xmin, patch.ymin, patch.xmax, patch.ymax, patch.mu] if patch else None,
+            "sim_time_s": summary["sim_time_s"], "distance_m": summary["distance_m"], "fell": summary["fell"],
+            "truth_events": {f"gt_{round(d * 100)}cm" if d else "all":
+                             int((events.disp_m > d).sum()) if d else len(events)
+                             for d in evaluate.SIZE_CLASSES_M},
+            **{mode: {**score.as_dict(),
+                      "accepted": bool(score.recall() >= SLIP_ACCEPT_RECALL
+                                       and score.precision >= SLIP_ACCEPT_PRECISION) if patch else None}
+               for mode, score in scores.items()},
+        }
+    result = {
         "elevation_ramp15": {"rmse_m": elev.rmse_m, "bias_m": elev.bias_m, "cells": elev.cells, "res_m": elev.res_m},
-        "slip_patch": {mode: score.as_dict() for mode, score in scores.items()},
-        "slip_patch_geometry": [SLIP_PATCH.xmin, SLIP_PATCH.ymin, SLIP_PATCH.xmax, SLIP_PATCH.ymax, SLIP_PATCH.mu],
+        "slip": {
+            "detector": {mode: SlipConfig(**{**over, "mode": mode}).model_dump()
+                         for mode, over in SLIP_MODE_OVERRIDES.items()},
+            "events": {"stance_gap_s": evaluate.STANCE_GAP_S, "event_gap_s": evaluate.EVENT_GAP_S,
+                       "match_tolerance_s": evaluate.MATCH_TOLERANCE_S,
+                       "size_classes_m": list(evaluate.SIZE_CLASSES_M),
+                       "definition": "sim_fleet/evaluate.py module docstring"},
+            "cases": slip_cases,
+        },
     }
+    _print_slip_table(slip_cases)
+    return result
+
+
+def _print_slip_table(cases: dict[str, Any]) -> None:
+    """Precision / recall of both modes per slip case (all events, > 1 cm, > 2 cm); ``ok``: the issue's
+    acceptance (recall >= 0.5, precision >= 0.5) on the patch cases."""
+    table = Table(title="slip detection vs ground-truth events (recall over all / > 1 cm / > 2 cm events)")
+    for col in ("case", "role", "fell", "mode", "events", "det", "prec", "recall", "R>1cm", "R>2cm", "false/min",
+                "ok"):
+        table.add_column(col)
+    for name, c in cases.items():
+        ev = c["truth_events"]
+        for mode in ("paper", "displacement"):
+            s = c[mode]
+            table.add_row(name, c["role"].split(" ")[0], str(c["fell"]), mode,
+                          f"{ev['all']}/{ev['gt_1cm']}/{ev['gt_2cm']}", str(s["detected"]), f"{s['precision']:.2f}",
+                          f"{s['recall_all']:.2f}", f"{s['recall_gt_1cm']:.2f}", f"{s['recall_gt_2cm']:.2f}",
+                          f"{s['false_per_min']:.1f}", "-" if s["accepted"] is None else str(s["accepted"]))
+    Console(width=140).print(table)
 
 
 def main(quick: bool = False, only: list[str] | None = None, out: Path = Path("runs/bench")) -> int:

@@ -79,7 +79,12 @@ def test_no_false_positives_on_clean_trot(robot: RobotModel, mode: str) -> None:
     assert not out.beta.any()
     assert out.touchdown.sum() >= 4 * 5  # ~5.7 gait cycles
     assert not (out.valid & ~trace.contact).any()
-    assert out.valid.sum() > 0.9 * trace.contact.sum()  # all but the 20 ms touchdown blanks
+    # all but the touchdown blanks (and the ε_v warm-up at the very start of the stream)
+    ar = np.arange(len(trace.t_s))[:, None]
+    td_t = trace.t_s[np.maximum.accumulate(np.where(out.touchdown, ar, 0), axis=0)]
+    past_blank = trace.contact & (trace.t_s[:, None] - td_t >= SlipConfig().touchdown_blank_s)
+    assert out.valid.sum() > 0.97 * past_blank.sum()
+    assert not (out.valid & ~past_blank).any()
 
 
 def test_slip_is_one_event_and_blanks_touchdown(robot: RobotModel) -> None:
@@ -106,11 +111,13 @@ def test_result_does_not_depend_on_batching(robot: RobotModel) -> None:
 
 def test_controller_desired_velocity_is_used() -> None:
     """A stance foot moving in the base frame exactly as the controller asks is not slipping."""
-    n = 200
-    t = np.arange(n) * 0.002
+    n = 300
+    t = np.asarray(np.arange(n) * 0.002, np.float64)
     contact = np.ones((n, 4), bool)
     foot_v = np.zeros((n, 4, 3))
-    foot_v[:, 0, 0] = -0.3  # FL sweeps backwards at 0.3 m/s relative to a base at rest
+    # after 0.2 s at rest (the detector's ε_v warm-up), FL sweeps backwards at 0.3 m/s relative to a
+    # base at rest
+    foot_v[100:, 0, 0] = -0.3
     foot_p = np.tile([0.2, 0.12, -0.39], (n, 4, 1)) + np.cumsum(foot_v, axis=0) * 0.002
     zeros = np.zeros((n, 3))
     flagged = SlipDetector().update(t, contact, foot_p, foot_v, zeros, zeros)
@@ -123,3 +130,67 @@ def test_controller_desired_velocity_is_used() -> None:
     p_des[:, 0] = foot_p[:, 0]  # the controller's desired position, where defined, is x_des
     both = SlipDetector().update(t, contact, foot_p, foot_v, zeros, zeros, p_des, v_des)
     assert not both.beta.any()
+
+
+def _sliding_foot(n: int, t0_s: float, t1_s: float, v_mps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Times, base-frame foot positions and velocities (base at rest): FL slides along -x on [t0, t1)."""
+    t = np.asarray(np.arange(n) * 0.002, np.float64)
+    foot_v = np.zeros((n, 4, 3))
+    foot_v[(t >= t0_s) & (t < t1_s), 0, 0] = -v_mps
+    foot_p = np.tile([0.2, 0.12, -0.39], (n, 4, 1)) + np.cumsum(foot_v, axis=0) * 0.002
+    return t, foot_p, foot_v
+
+
+def test_slide_through_contact_chatter_is_one_event() -> None:
+    """A sliding foot that bounces (6 ms contact losses every 30 ms) is one slip, not none or many."""
+    n = 500
+    t, foot_p, foot_v = _sliding_foot(n, 0.4, 0.6, 0.2)  # a 4 cm slide
+    contact = np.ones((n, 4), bool)
+    for g in np.arange(0.42, 0.6, 0.03):
+        contact[(t >= g) & (t < g + 0.006), 0] = False
+    zeros = np.zeros((n, 3))
+    out = SlipDetector().update(t, contact, foot_p, foot_v, zeros, zeros)
+    onsets = np.argwhere(out.onset)
+    assert onsets[:, 1].tolist() == [0]
+    assert 0.4 <= t[onsets[0, 0]] <= 0.6
+    assert not (out.beta & ~contact).any()
+    # Without bridging every bounce restarts the stance (blank, anchor): the slide is never flagged.
+    no_bridge = SlipDetector(SlipConfig(contact_gap_s=0.0)).update(t, contact, foot_p, foot_v, zeros, zeros)
+    assert not no_bridge.onset.any()
+    # A real liftoff (longer than the gap) still ends the stance: a new touchdown re-anchors the foot.
+    lift = contact.copy()
+    lift[(t >= 0.7) & (t < 0.9), 0] = False
+    relift = SlipDetector().update(t, lift, foot_p, foot_v, zeros, zeros)
+    assert relift.touchdown[:, 0].sum() == len(np.arange(0.42, 0.6, 0.03)) + 2  # t=0, bounces, t=0.9
+    assert not relift.beta[t >= 0.9, 0].any()
+
+
+def test_rearm_applies_to_the_controllers_desired_position() -> None:
+    """After a slip the foot is tested from where it stopped, even though ``foot_p_des`` still names
+    the touchdown point: a later jitter of the displaced foot is not a second slip."""
+    n = 600
+    t, foot_p, foot_v = _sliding_foot(n, 0.4, 0.6, 0.2)
+    jitter = (t >= 0.9) & (t < 0.94)
+    foot_v[jitter, 0, 1] = 0.02 * np.sin(2 * np.pi * (t[jitter] - 0.9) / 0.04)  # < 1 mm, nets zero
+    foot_p[:, 0, 1] = 0.12 + np.cumsum(foot_v[:, 0, 1]) * 0.002
+    contact = np.ones((n, 4), bool)
+    zeros = np.zeros((n, 3))
+    p_des = np.tile([0.2, 0.12, -0.39], (n, 4, 1))  # the touchdown point, in the base frame at rest
+    v_des = np.full((n, 4, 3), np.nan)  # stance: no desired velocity
+    out = SlipDetector().update(t, contact, foot_p, foot_v, zeros, zeros, p_des, v_des)
+    onsets = np.argwhere(out.onset)
+    assert onsets[:, 1].tolist() == [0]
+    assert 0.4 <= t[onsets[0, 0]] <= 0.6
+    assert not out.beta[t >= 0.62, 0].any()
+
+
+def test_no_detection_before_the_threshold_exists() -> None:
+    """ε_v is +inf until the window holds samples: a foot off its place from the first frame (a robot
+    settling onto its feet at the start of a stream) is not flagged then."""
+    n = 100
+    t, foot_p, foot_v = _sliding_foot(n, 0.0, 1.0, 0.3)
+    zeros = np.zeros((n, 3))
+    out = SlipDetector().update(t, np.ones((n, 4), bool), foot_p, foot_v, zeros, zeros)
+    first = t < SlipConfig().eps_v_update_s - 1e-9
+    assert np.isinf(out.eps_v[first]).all() and np.isfinite(out.eps_v[~first]).all()
+    assert not out.beta[first].any()
