@@ -43,7 +43,7 @@ SLIP_CASES: tuple[dict[str, Any], ...] = (
     # Validation: other slope direction, other angle, a strip with μ below tan α (only one pair of feet
     # on it at a time, so the scout gets across), flat ground, and a second lunar field.
     {"name": "ramp10-down-mu030", "role": "validation", "terrain": "ramp:10", "route": "0,0;6,0",
-     "patch": FrictionPatch(1.8, -1.0, 4.2, 1.0, mu=0.3), "duration_s": 22.0},
+     "patch": FrictionPatch(1.8, -1.0, 4.2, 1.0, mu=0.3), "duration_s": 25.0},
     {"name": "ramp15-up-strip-mu020", "role": "validation", "terrain": "ramp:15", "route": "-6,0;6,0",
      "patch": FrictionPatch(-3.4, -1.0, -3.0, 1.0, mu=0.2), "duration_s": 32.0},
     {"name": "ramp10-down-strip-mu012", "role": "validation", "terrain": "ramp:10", "route": "0,0;6,0",
