@@ -100,7 +100,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     summaries = run_fleet(jobs, progress=not args.no_progress)
     path = write_summary(out, summaries, {"settings": settings.model_dump(), "terrain": settings.terrain})
     print_run_table(summaries)
-    print(f"outputs in {out}/ (summary {path})")
+    from sim_fleet.plots import plot_run
+
+    try:
+        pictures = f", layers {plot_run(out)}"
+    except ValueError as err:  # nothing mapped yet (a very short run)
+        pictures = f", no layers picture: {err}"
+    print(f"outputs in {out}/ (summary {path}{pictures})")
     return 0 if not any(s["fell"] for s in summaries) else 1
 
 

@@ -19,6 +19,7 @@ from rich.console import Console
 from rich.table import Table
 
 from sim_fleet.fleet import ScoutJob, run_fleet, write_summary
+from sim_fleet.plots import plot_run
 from sim_fleet.report import print_run_table
 from sim_fleet.settings import SimSettings
 from sim_fleet.terrain import make_terrain
@@ -117,6 +118,7 @@ def main(settings: SimSettings, keep_serving: bool = False, out: Path | None = N
         print_run_table(summaries, console)
         routes = {f"{j.agent} {j.route_name}": j.route for j in jobs}
         print_comparison(compare_routes(base, settings.mission, routes), console)
+        console.print(f"layers of the scouts' grids: {plot_run(out)}")
         if keep_serving:
             console.print(f"serving {base}/ — Ctrl-C to stop")
             while server.poll() is None:

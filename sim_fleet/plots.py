@@ -1,0 +1,92 @@
+"""Pictures of a run: the five proprioceptive layers of the scouts' merged grids (paper Fig. 3 / 5).
+
+``sim-fleet run`` writes ``layers.png`` next to ``run_summary.json``; ``python -m sim_fleet.plots DIR``
+redraws it from the saved grids. Matplotlib with the Agg backend: no display needed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from agent.grid import LocalGrid, merge_grids
+from schemas.raster import rasterize
+
+PANELS = (
+    ("elevation", "mean", "elevation (m)", "cividis"),
+    ("slip", "events", "slip events", "magma"),
+    ("cot", "mean", "cost of transport (1)", "viridis"),
+    ("giim", "mean", "GIIM (rad)", "viridis"),
+    ("giam", "mean", "GIAM (m/s²)", "viridis"),
+)
+
+
+def plot_layers(grids: Sequence[LocalGrid], out_png: Path, title: str = "",
+                routes: dict[str, list[tuple[float, float]]] | None = None) -> Path:
+    """Draw the merged layers of ``grids`` (one panel per layer, north up, mission metres)."""
+    tiles = merge_grids(grids)
+    bounds = [g.bounds() for g in grids if g.bounds() is not None]
+    if not bounds:
+        raise ValueError("the grids hold no observation")
+    box = (min(b[0] for b in bounds), min(b[1] for b in bounds),  # type: ignore[index]
+           max(b[2] for b in bounds), max(b[3] for b in bounds))  # type: ignore[index]
+    res = grids[0].res_m
+    fig, axes = plt.subplots(1, len(PANELS), figsize=(4.2 * len(PANELS), 4.4), constrained_layout=True)
+    for ax, (layer, stat, label, cmap) in zip(axes, PANELS, strict=True):
+        raster = rasterize(lambda tx, ty: tiles.get((tx, ty)), layer, stat, box, res)
+        ny, nx = raster.shape
+        x0, y0 = raster.origin
+        extent = (x0, x0 + nx * res, y0, y0 + ny * res)
+        ax.set_facecolor("#2b2b2b")
+        known = raster.data[np.isfinite(raster.data)]
+        # robust colour range: one odd cell (a CoT window over a stumble) must not wash out the rest
+        vmin, vmax = (np.percentile(known, [2, 98]) if known.size else (0.0, 1.0))
+        image = ax.imshow(np.ma.masked_invalid(raster.data), origin="lower", extent=extent, cmap=cmap,
+                          interpolation="nearest", vmin=vmin, vmax=max(vmax, vmin + 1e-9))
+        fig.colorbar(image, ax=ax, shrink=0.8, label=f"{label}, 2-98 % range")
+        for name, points in (routes or {}).items():
+            xy = np.asarray(points)
+            ax.plot(xy[:, 0], xy[:, 1], lw=0.6, ls="--", color="white", alpha=0.6, label=name)
+        ax.set_title(label)
+        ax.set_xlabel("x (m)")
+        ax.set_aspect("equal")
+    axes[0].set_ylabel("y (m)")
+    if title:
+        fig.suptitle(title)
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return out_png
+
+
+def plot_run(run_dir: Path) -> Path:
+    """``layers.png`` of a ``sim-fleet run --out`` folder (every scout's grid merged)."""
+    grids = [LocalGrid.load(p) for p in sorted(run_dir.glob("*/grid.npz"))]
+    if not grids:
+        raise FileNotFoundError(f"no */grid.npz under {run_dir}")
+    title = run_dir.name
+    summary = run_dir / "run_summary.json"
+    if summary.exists():
+        scouts = json.loads(summary.read_text()).get("scouts", [])
+        if scouts:
+            title = f"{scouts[0]['terrain']}: " + ", ".join(f"{s['agent']} {s['route']}" for s in scouts)
+    return plot_layers(grids, run_dir / "layers.png", title)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sim_fleet.plots", description=__doc__)
+    parser.add_argument("run_dir", type=Path, help="output folder of sim-fleet run")
+    args = parser.parse_args(argv)
+    print(plot_run(args.run_dir))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
