@@ -7,9 +7,14 @@ state query. A ``TileState`` (the cumulative merge of deltas ``1..seq``) replace
 
 The hot path is :meth:`MissionMap.merge_columns`: many deltas at once, given as concatenated columns
 (:class:`DeltaColumns`). Every delta accepted in a batch is grouped by ``(contribution, k)`` with one
-sort and ``reduceat``s (the parallel CellStats merge, exact and order-free), and each touched
-contribution and fused tile then takes one vectorised ``merge_at`` per layer, whatever the number of
-deltas — which is what lets the server keep up with tens of thousands of deltas per second.
+sort and ``reduceat``s (the parallel CellStats merge, exact and order-free), and every touched
+contribution then takes one vectorised ``merge_at`` per layer, whatever the number of deltas — which is
+what lets the server keep up with tens of thousands of deltas per second.
+
+Fused tiles are lazy: writes only merge into ``C`` and mark the tile stale; a read (``fused_tile``,
+``bounds``) rebuilds a stale tile from its contributions and caches it until the next change. Writes
+outnumber reads by orders of magnitude (every delta is a write, a dashboard reads a tile a second), so
+merging each delta twice — into ``C`` and into the fused tile — cost the ingest a third of its time.
 
 Not thread-safe on its own: the :class:`~fusion_server.registry.Registry` lock guards every call.
 """
@@ -27,11 +32,11 @@ import numpy as np
 import numpy.typing as npt
 
 from schemas.cellstats import CellStats
-from schemas.codec import TileBatch
 from schemas.geometry import CELLS_PER_TILE, TILE_CELLS
 from schemas.limits import SLIP_LAYER, STATS_LAYERS
 from schemas.messages import AgentStatus, Pose, TileDelta, TileState, Twist, _TileBase
 from schemas.tile import TileData
+from schemas.tile_batch import TileBatch
 
 TileKey = tuple[int, int]
 ContribKey = tuple[str, int, int, int]
@@ -39,6 +44,9 @@ ContribKey = tuple[str, int, int, int]
 STATS_FIELDS = ("n", "mean", "m2", "min", "max")
 SLIP_FIELDS = ("footholds", "events")
 IntArray = npt.NDArray[np.int64]
+_K_BITS = CELLS_PER_TILE.bit_length() - 1
+_K_MASK = CELLS_PER_TILE - 1
+assert 1 << _K_BITS == CELLS_PER_TILE
 
 
 class ApplyResult(enum.Enum):
@@ -111,43 +119,56 @@ def columns_of_batch(batch: TileBatch) -> DeltaColumns:
     return cols
 
 
-def _accumulate(g: IntArray, values: dict[str, np.ndarray], size: int, slip: bool
-                ) -> tuple[IntArray, dict[str, np.ndarray]]:
-    """Merge entries that share a flat index ``g`` (0 <= g < size): the touched indices (sorted) and
-    one merged entry each. The indices are first compacted to 0..touched-1 (one boolean mark over
-    ``size``), so every bincount runs over the touched cells only. CellStats use the parallel update
-    in closed form (``mean = Σ n·mean / Σ n``, ``m2 = Σ m2 + Σ n·(mean - M)²``); slip counters add."""
+def _merge_grouped(fields: dict[str, np.ndarray], rows: IntArray, g: IntArray, values: dict[str, np.ndarray],
+                   size: int, slip: bool) -> None:
+    """Merge entries into a layer of the pool, grouped by slot-space index ``g = slot * 1024 + k``
+    (0 <= g < size; slot ``s`` is pool row ``rows[s]``): every touched cell once, exact and order-free.
+
+    The indices are first compacted to 0..touched-1 (one boolean mark over ``size``), so every
+    bincount runs over the touched cells only. The cell's current value joins its group as one more
+    entry, so one pass does both the grouping and the merge into the pool: for CellStats the parallel
+    update in closed form (``N = Σ n``, ``M = Σ n·mean / N``, ``m2 = Σ m2 + Σ n·(mean - M)²``, the sums
+    over the new entries and the cell's old value); slip counters add."""
     mark = np.zeros(size, np.bool_)
     mark[g] = True
     touched = np.flatnonzero(mark)
     count = touched.shape[0]
-    if count == g.shape[0]:  # no index repeats: nothing to merge
-        order = np.argsort(g)
-        return g[order], {f: v[order].astype(np.int64 if f in ("n", *SLIP_FIELDS) else np.float64)
-                          for f, v in values.items()}
     pos = np.empty(size, np.int64)
     pos[touched] = np.arange(count)
-    inv = pos[g]
+    inv = pos[g]  # the rank of each entry's cell among the touched ones
+    idx = (rows << _K_BITS)[touched >> _K_BITS] | (touched & _K_MASK)  # 1024 cells: shifts, not divmod
     if slip:
-        return touched, {f: np.bincount(inv, weights=values[f], minlength=count).astype(np.int64)
-                         for f in SLIP_FIELDS}
+        for f in SLIP_FIELDS:
+            flat = fields[f].reshape(-1)
+            flat[idx] += np.bincount(inv, weights=values[f], minlength=count).astype(np.int64)
+        return
+    n_flat, mean_flat, m2_flat, min_flat, max_flat = (fields[f].reshape(-1) for f in STATS_FIELDS)
+    n0 = n_flat[idx]
+    mean0 = mean_flat[idx]
+    n0_f = n0.astype(np.float64)
     n_e = values["n"].astype(np.float64)  # once: bincount and the products would each cast u4
     mean_e = values["mean"]
-    n = np.bincount(inv, weights=n_e, minlength=count)
-    mean = np.bincount(inv, weights=n_e * mean_e, minlength=count) / n
-    dev = mean_e - mean[inv]
-    m2 = np.bincount(inv, weights=values["m2"] + n_e * (dev * dev), minlength=count)
+    n_new = np.bincount(inv, weights=n_e, minlength=count)
+    n_tot = n0_f + n_new  # >= 1: every entry has n >= 1
+    mean = (np.bincount(inv, weights=n_e * mean_e, minlength=count) + n0_f * mean0) / n_tot
+    dev_e = mean_e - mean[inv]
+    dev0 = mean0 - mean
+    m2 = np.bincount(inv, weights=values["m2"] + n_e * (dev_e * dev_e), minlength=count)
+    m2 += m2_flat[idx] + n0_f * (dev0 * dev0)
     # in the values' own dtype: ufunc.at is ~30x slower when it must cast (f4 extremes into f8)
     vmin = np.full(count, np.inf, values["min"].dtype)
     vmax = np.full(count, -np.inf, values["max"].dtype)
     np.minimum.at(vmin, inv, values["min"])
     np.maximum.at(vmax, inv, values["max"])
-    return touched, {"n": n.astype(np.int64), "mean": mean, "m2": m2,
-                     "min": vmin.astype(np.float64), "max": vmax.astype(np.float64)}
+    n_flat[idx] = n0 + n_new.astype(np.int64)
+    mean_flat[idx] = mean
+    m2_flat[idx] = m2
+    min_flat[idx] = np.minimum(min_flat[idx], vmin)
+    max_flat[idx] = np.maximum(max_flat[idx], vmax)
 
 
 class _TilePool:
-    """Every tile of a mission map (contributions and fused tiles) as one row of per-field 2-D arrays.
+    """Every contribution tile of a mission map as one row of per-field 2-D arrays.
 
     Each tile's :class:`TileData` is a view of its row, so the read side sees plain TileData while a
     merge batch reaches every touched cell of every touched tile with one gather/scatter per field
@@ -189,15 +210,21 @@ class _TilePool:
         self.tiles.append(tile)
         return row, tile
 
-    def merge(self, name: str, idx: IntArray, agg: dict[str, np.ndarray]) -> None:
-        """Merge ``agg`` (one entry per flat index ``idx = row * 1024 + k``, no repeats) into a layer."""
-        fields = self.arrays[name]
-        if name == SLIP_LAYER:
-            for f in SLIP_FIELDS:
-                fields[f].reshape(-1)[idx] += agg[f]
-            return
-        flat = CellStats(*(fields[f].reshape(-1) for f in STATS_FIELDS))
-        flat.merge_at(idx, CellStats(agg["n"], agg["mean"], agg["m2"], agg["min"], agg["max"]))
+    def copy_rows(self, rows: list[int]) -> list[TileData]:
+        """Copies of the given rows (one gather per field, whatever their number: the store thread
+        takes them under the registry lock, so this keeps the ingest waiting as briefly as possible)."""
+        if not rows:
+            return []
+        idx = np.asarray(rows, np.int64)
+        block = {name: {f: a[idx] for f, a in fields.items()} for name, fields in self.arrays.items()}
+        slip = block[SLIP_LAYER]
+        return [TileData({name: CellStats(*(block[name][f][j] for f in STATS_FIELDS)) for name in STATS_LAYERS},
+                         slip["footholds"][j], slip["events"][j]) for j in range(len(rows))]
+
+    def merge(self, name: str, rows: IntArray, g: IntArray, values: dict[str, np.ndarray], slots: int) -> None:
+        """Merge entries into layer ``name``: entry j goes to cell ``g[j] % 1024`` of row
+        ``rows[g[j] // 1024]`` (``slots`` = ``len(rows)``); see :func:`_merge_grouped`."""
+        _merge_grouped(self.arrays[name], rows, g, values, slots * CELLS_PER_TILE, name == SLIP_LAYER)
 
 
 def _overwrite(dst: TileData, src: TileData) -> None:
@@ -294,7 +321,9 @@ class MissionMap:
         self._by_tile: dict[TileKey, list[ContribKey]] = {}
         self._pool = _TilePool()
         self._fused: dict[TileKey, TileData] = {}
-        self._fused_row: dict[TileKey, int] = {}
+        """Cached fused tiles; a tile missing here (but in ``_by_tile``) is rebuilt on read."""
+        self._extent: dict[TileKey, tuple[int, int, int, int] | None] = {}
+        """Cached ``(ix0, iy0, ix1, iy1)`` (cells, exclusive upper) of each tile's known cells."""
         self._tile_version: dict[TileKey, int] = {}
         self._changed: set[TileKey] = set()
         self._dirty: set[ContribKey] = set()
@@ -360,16 +389,14 @@ class MissionMap:
 
     def _merge_slots(self, cols: DeltaColumns, slot_of: IntArray, slots: list[ContribKey]) -> None:
         """Merge the accepted deltas (``slot_of[i]`` = the contribution of delta i, -1 = not applied)
-        into their contributions and fused tiles: per layer, one grouping by ``(contribution, k)``
-        merged into the contributions' pool rows, regrouped by tile into the fused tiles' rows."""
-        tile_slot: dict[TileKey, int] = {}
-        tile_of_slot = np.fromiter((tile_slot.setdefault((key[2], key[3]), len(tile_slot)) for key in slots),
-                                   np.int64, len(slots))
+        into their contributions: per layer, one grouping by ``(contribution, k)`` merged into the
+        contributions' pool rows. Their fused tiles only go stale (rebuilt when read)."""
         self._dirty.update(slots)
-        self._changed.update(tile_slot)
-        contrib_rows = np.fromiter((self._contrib[key].row for key in slots), np.int64, len(slots))
-        fused_rows = np.fromiter((self._fused_row[tile] for tile in tile_slot), np.int64, len(tile_slot))
-        shared = len(tile_slot) < len(slots)
+        tiles = {(key[2], key[3]) for key in slots}
+        self._changed.update(tiles)
+        self._stale(tiles)
+        contrib = self._contrib
+        contrib_rows = np.fromiter((contrib[key].row for key in slots), np.int64, len(slots))
         for name, layer in cols.layers.items():
             elem_slot = slot_of[layer.owner]
             keep = elem_slot >= 0
@@ -380,17 +407,14 @@ class MissionMap:
                 k, elem_slot = layer.k[keep], elem_slot[keep]
             if k.shape[0] == 0:
                 continue
-            slip = name == SLIP_LAYER
-            touched, agg = _accumulate(elem_slot * CELLS_PER_TILE + k, values, len(slots) * CELLS_PER_TILE, slip)
-            slot, cell = np.divmod(touched, CELLS_PER_TILE)
-            self._pool.merge(name, contrib_rows[slot] * CELLS_PER_TILE + cell, agg)
-            if shared:  # several contributions to one tile: merge them first (associative, exact)
-                touched, agg = _accumulate(tile_of_slot[slot] * CELLS_PER_TILE + cell, agg,
-                                           len(tile_slot) * CELLS_PER_TILE, slip)
-                slot, cell = np.divmod(touched, CELLS_PER_TILE)
-                self._pool.merge(name, fused_rows[slot] * CELLS_PER_TILE + cell, agg)
-            else:
-                self._pool.merge(name, fused_rows[tile_of_slot[slot]] * CELLS_PER_TILE + cell, agg)
+            self._pool.merge(name, contrib_rows, elem_slot * CELLS_PER_TILE + k, values, len(slots))
+
+    def _stale(self, tiles: Iterable[TileKey]) -> None:
+        """Forget the cached fused tile and extent of ``tiles`` (they changed)."""
+        fused, extent = self._fused, self._extent
+        for tile in tiles:
+            fused.pop(tile, None)
+            extent.pop(tile, None)
 
     def merge_state(self, state: _TileBase) -> bool:
         """A resync reply, keyed by its own (agent, epoch, tile): replaces ``C`` when ``seq > last``."""
@@ -409,7 +433,7 @@ class MissionMap:
         info = self.agent(state.agent)
         info.resynced += 1
         info.epochs.add(key[1])
-        self._recompute_fused((tx, ty))
+        self._stale([(tx, ty)])
         self._dirty.add(key)
         self._changed.add((tx, ty))
         return True
@@ -426,9 +450,8 @@ class MissionMap:
             self.agent(snap.agent).epochs.add(snap.epoch)
             tiles.add((snap.tx, snap.ty))
             count += 1
-        for tile in tiles:
-            self._recompute_fused(tile)
-            self._changed.add(tile)
+        self._stale(tiles)
+        self._changed.update(tiles)
         return count
 
     def finish_batch(self) -> list[TileKey]:
@@ -444,27 +467,31 @@ class MissionMap:
 
     def take_dirty(self) -> list[ContributionSnapshot]:
         """Copies of the contributions changed since the previous call (for a group commit)."""
-        out = []
-        for key in self._dirty:
-            c = self._contrib[key]
-            out.append(ContributionSnapshot(key[0], key[1], key[2], key[3], c.seq, c.t, c.data.copy()))
+        keys_ = list(self._dirty)
         self._dirty.clear()
-        return out
+        contribs = [self._contrib[key] for key in keys_]
+        copies = self._pool.copy_rows([c.row for c in contribs])
+        return [ContributionSnapshot(key[0], key[1], key[2], key[3], c.seq, c.t, data)
+                for key, c, data in zip(keys_, contribs, copies, strict=True)]
 
     def _new_contribution(self, key: ContribKey) -> Contribution:
         row, data = self._pool.new()
         contrib = self._contrib[key] = Contribution(data, row=row)
-        tile = (key[2], key[3])
-        self._by_tile.setdefault(tile, []).append(key)
-        if tile not in self._fused:
-            self._fused_row[tile], self._fused[tile] = self._pool.new()
+        self._by_tile.setdefault((key[2], key[3]), []).append(key)
         return contrib
 
-    def _recompute_fused(self, tile: TileKey) -> None:
-        fused = TileData()
-        for key in self._by_tile.get(tile, []):
-            fused.merge(self._contrib[key].data)
-        _overwrite(self._fused[tile], fused)
+    def _fused_of(self, tile: TileKey) -> TileData | None:
+        """The fused tile (cached; rebuilt from the contributions when stale), None when unknown."""
+        fused = self._fused.get(tile)
+        if fused is None:
+            keys_ = self._by_tile.get(tile)
+            if not keys_:
+                return None
+            fused = TileData()
+            for key in keys_:
+                fused.merge(self._contrib[key].data)
+            self._fused[tile] = fused
+        return fused
 
     # ---- single-message API (tests, REST tools): each call is its own batch ------------------
 
@@ -484,7 +511,7 @@ class MissionMap:
 
     def fused_tile(self, tx: int, ty: int) -> TileData | None:
         """A copy of the fused tile (safe to use after the lock is released), None when unknown."""
-        tile = self._fused.get((int(tx), int(ty)))
+        tile = self._fused_of((int(tx), int(ty)))
         return tile.copy() if tile is not None else None
 
     def tile_version(self, tx: int, ty: int) -> int:
@@ -497,24 +524,38 @@ class MissionMap:
         return max((self._contrib[key].t for key in keys_), default=0.0)
 
     def tiles(self) -> list[TileKey]:
-        return sorted(self._fused)
+        return sorted(self._by_tile)
 
     def bounds(self) -> tuple[float, float, float, float] | None:
         """``(xmin, ymin, xmax, ymax)``: outer edges of the known cells, None when none is known."""
-        lo_x = lo_y = math.inf
-        hi_x = hi_y = -math.inf
-        for (tx, ty), tile in self._fused.items():
-            k = np.flatnonzero(tile.known())
-            if k.size == 0:
-                continue
-            ix = tx * TILE_CELLS + k % TILE_CELLS
-            iy = ty * TILE_CELLS + k // TILE_CELLS
-            lo_x, hi_x = min(lo_x, int(ix.min())), max(hi_x, int(ix.max()) + 1)
-            lo_y, hi_y = min(lo_y, int(iy.min())), max(hi_y, int(iy.max()) + 1)
-        if lo_x == math.inf:
+        extents = [e for e in map(self._extent_of, self._by_tile) if e is not None]
+        if not extents:
             return None
         r = self.res_m
-        return lo_x * r, lo_y * r, hi_x * r, hi_y * r
+        return (min(e[0] for e in extents) * r, min(e[1] for e in extents) * r,
+                max(e[2] for e in extents) * r, max(e[3] for e in extents) * r)
+
+    def _extent_of(self, tile: TileKey) -> tuple[int, int, int, int] | None:
+        """``(ix0, iy0, ix1, iy1)`` (cells, upper bounds exclusive) of the tile's known cells (cached):
+        the union of its contributions' known cells, without merging them."""
+        if tile in self._extent:
+            return self._extent[tile]
+        fused = self._fused.get(tile)
+        if fused is not None:
+            known = fused.known()
+        else:
+            known = np.zeros(CELLS_PER_TILE, np.bool_)
+            for key in self._by_tile.get(tile, []):
+                known |= self._contrib[key].data.known()
+        k = np.flatnonzero(known)
+        extent = None
+        if k.size:
+            tx, ty = tile
+            ix = tx * TILE_CELLS + k % TILE_CELLS
+            iy = ty * TILE_CELLS + k // TILE_CELLS
+            extent = (int(ix.min()), int(iy.min()), int(ix.max()) + 1, int(iy.max()) + 1)
+        self._extent[tile] = extent
+        return extent
 
     def contributors(self, tx: int, ty: int, k: int) -> list[str]:
         """Agents with data in cell ``k`` of tile ``(tx, ty)`` in any layer (sorted, unique)."""

@@ -1,12 +1,17 @@
-"""The ingest thread: drain the bounded inbox in batches, decode, validate, merge, notify.
+"""The ingest thread: drain its inputs in batches, decode, validate, merge, notify.
 
-Zenoh callbacks only :meth:`Ingest.offer` ``(kind, key, payload)`` — a non-blocking append that drops
-and counts when the inbox is full (a dropped delta is a gap the resync heals; a stalled Zenoh callback
-would make the router close our transport, which is far worse). Resync replies come from our own
-worker threads and may wait a little for room (:meth:`Ingest.put_reply`).
+Deltas, the bulk of the input, come from a *delta source* (:meth:`Ingest.set_delta_source`): the Zenoh
+side hands over a function that empties the delta subscriber's bounded ring channel (Zenoh drops the
+oldest sample when it is full: a gap the resync heals, where a stalled receive path would make the
+router close our transport, which is far worse). The ingest thread pulls from it in bulk, so no
+Python callback thread competes with it for the GIL per delta. Everything else (statuses, liveliness,
+and deltas offered directly, e.g. by tests) goes through the bounded inbox: :meth:`Ingest.offer` is a
+non-blocking append that drops and counts when full; resync replies come from our own worker threads
+and may wait a little for room (:meth:`Ingest.put_reply`). Each round takes the inbox first, then the
+delta source, so a status is looked at after the deltas that arrived before it.
 
 One batch, in arrival order: runs of deltas are decoded together by
-:func:`schemas.codec.decode_tile_batch` (columns, no per-delta objects; it accepts exactly what
+:func:`schemas.tile_batch.decode_tile_batch` (columns, no per-delta objects; it accepts exactly what
 ``codec.decode`` accepts), checked against their keys and missions (``res``, ``gia_support``) and
 merged through :meth:`MissionMap.merge_columns`; a state reply in between first flushes the run, so
 seq order is kept. Statuses are looked at after the batch's merges, so the deltas ahead of them in the
@@ -32,9 +37,9 @@ from fusion_server.fused_map import ApplyResult, MissionMap, columns_of_batch
 from fusion_server.registry import Registry
 from fusion_server.settings import FusionSettings
 from schemas import codec, keys
-from schemas.codec import TileBatch
 from schemas.errors import WireError
 from schemas.messages import AgentStatus, TileDelta, TileState, _TileBase
+from schemas.tile_batch import TileBatch
 
 log = logging.getLogger(__name__)
 
@@ -47,6 +52,12 @@ PublishUpdates = Callable[[str, int, list[tuple[int, int]]], None]
 _MAX_DB_INT = 2**63 - 1
 """SQLite's INTEGER range; larger epochs/seqs could not be stored."""
 _STOP = ("stop", "", b"")
+DeltaSource = Callable[[int], list[Item]]
+"""``drain(max_items)``: up to ``max_items`` queued ``("delta", key, payload)`` items, at once."""
+_POLL_MIN_S = 0.0005
+_POLL_MAX_S = 0.005
+"""While idle the ingest thread polls the delta source with a backoff between these waits (any inbox
+item wakes it at once): a few hundred cheap wake-ups a second at most, and at most 5 ms added latency."""
 
 
 @dataclass
@@ -100,12 +111,21 @@ class Inbox:
     def take(self, max_items: int, timeout_s: float) -> list[Item]:
         """Up to ``max_items`` in arrival order, waiting up to ``timeout_s`` for the first."""
         items = self._items
-        if not items:
-            self._ready.clear()
-            if not items:  # a producer that appended before the clear is seen here, one after it sets
-                self._ready.wait(timeout_s)
+        if not items and timeout_s > 0:
+            self.wait(timeout_s)
         popleft = items.popleft
         return [popleft() for _ in range(min(len(items), max_items))]
+
+    def wait(self, timeout_s: float) -> None:
+        """Until an item arrives (or :meth:`wake`), at most ``timeout_s``."""
+        if not self._items:
+            self._ready.clear()
+            if not self._items:  # a producer that appended before the clear is seen here, one after it sets
+                self._ready.wait(timeout_s)
+
+    def wake(self) -> None:
+        """End a :meth:`wait` early (the delta source changed)."""
+        self._ready.set()
 
     def qsize(self) -> int:
         return len(self._items)
@@ -136,11 +156,34 @@ class Ingest:
         self.idle = threading.Event()
         """Set while the queue is empty and no batch is running (tests wait for it)."""
         self.idle.set()
+        self._source: DeltaSource | None = None
+        self._source_lock = threading.Lock()
+        """Held while the delta source is drained (so a detach cannot reorder deltas)."""
+        self._idle_rounds = 0
+        """Rounds that found nothing to do (:meth:`wait_idle` waits for two that began after it)."""
+        self._idle_cond = threading.Condition()
 
     def set_outputs(self, publish_updates: PublishUpdates | None, request_resync: ResyncRequest | None) -> None:
         """Where batch results go (the Zenoh side, created after the ingest)."""
         self._publish = publish_updates
         self._resync = request_resync
+
+    def set_delta_source(self, source: DeltaSource | None) -> None:
+        """Pull deltas from ``source`` (None detaches it). On detach, what it still holds moves to the
+        inbox, behind anything the ingest thread already took (so seq order holds)."""
+        with self._source_lock:
+            old, self._source = self._source, source
+            if old is not None and source is None:
+                for item in old(self.settings.ingest_queue):
+                    if not self.queue.put(item, 0.5):
+                        self.registry.counters["queue_dropped"] += 1
+                        self.registry.counters["queue_dropped_delta"] += 1
+        self._wake()
+
+    def _wake(self) -> None:
+        if self.idle.is_set():
+            self.idle.clear()
+        self.queue.wake()
 
     # ---- producers ----------------------------------------------------------------------------
 
@@ -183,31 +226,63 @@ class Ingest:
         return self._thread.ident if self._thread is not None else None
 
     def wait_idle(self, timeout_s: float) -> bool:
-        """True once the queue is drained and the last batch finished (or False after the timeout)."""
+        """True once everything queued before this call is merged (or False after the timeout).
+
+        With a delta source attached, that is two rounds of the ingest thread that found nothing to
+        do: the second one began after this call, so it saw whatever the source held at the call
+        (the source cannot be peeked). Without one, the inbox being empty and no batch running."""
         deadline = time.monotonic() + timeout_s
+        if self._thread is not None and self._source is not None:
+            with self._idle_cond:
+                target = self._idle_rounds + 2
+                return self._idle_cond.wait_for(lambda: self._idle_rounds >= target or self._thread is None,
+                                                timeout_s)
         while time.monotonic() < deadline:
             if self.idle.wait(max(0.0, deadline - time.monotonic())) and self.queue.empty():
                 return True
             time.sleep(0.005)
         return False
 
+    def _take(self, batch_max: int) -> list[Item]:
+        """The inbox's items, then the delta source's, up to ``batch_max`` (the inbox may exceed it by
+        what fits; a STOP is always taken)."""
+        items = self.queue.take(batch_max, 0.0)
+        room = batch_max - len(items)
+        if room > 0 and self._source is not None:
+            with self._source_lock:
+                source = self._source
+                if source is not None:
+                    items.extend(source(room))
+        return items
+
     def _run(self) -> None:
         batch_max = self.settings.ingest_batch
+        wait_s = _POLL_MIN_S
         while True:
-            items = self.queue.take(batch_max, 0.2)
+            items = self._take(batch_max)
             if not items:
                 if self.queue.empty():
                     self.idle.set()
+                with self._idle_cond:
+                    self._idle_rounds += 1
+                    self._idle_cond.notify_all()
+                self.queue.wait(wait_s if self._source is not None else 0.2)
+                wait_s = min(2 * wait_s, _POLL_MAX_S)
                 continue
+            wait_s = _POLL_MIN_S
+            if self.idle.is_set():
+                self.idle.clear()
             stop = _STOP in items
             try:
                 self.process([item for item in items if item is not _STOP] if stop else items)
             except Exception:  # a bug must not end the ingest: count, log, go on
                 self.registry.counters["ingest_errors"] += 1
                 log.exception("ingest batch failed")
-            if self.queue.empty():
-                self.idle.set()
             if stop:
+                self.idle.set()
+                with self._idle_cond:
+                    self._idle_rounds += 1
+                    self._idle_cond.notify_all()
                 return
 
     # ---- one batch ----------------------------------------------------------------------------

@@ -23,10 +23,15 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
+import msgpack
+import numpy as np
+
 from fusion_server.errors import StoreError
 from fusion_server.fused_map import ContributionSnapshot
 from schemas import codec
 from schemas.errors import WireError
+from schemas.geometry import CELLS_PER_TILE, TILE_CELLS
+from schemas.limits import SCHEMA_VERSION, SLIP_LAYER
 from schemas.messages import TileState
 from schemas.tile import TileData
 
@@ -83,6 +88,56 @@ def state_of(mission: str, snap: ContributionSnapshot, res_m: float, gia_support
                      res=res_m, seq=snap.seq, t=snap.t, gia_support=policy, layers=layers, slip=slip)
 
 
+_U2, _U4, _F4, _F8 = (np.dtype(d) for d in ("<u2", "<u4", "<f4", "<f8"))
+_CELL_K = np.arange(CELLS_PER_TILE, dtype=_U2)
+_U4_MAX = np.iinfo(np.uint32).max
+
+
+def _wire(values: np.ndarray, dtype: np.dtype[Any]) -> bytes:
+    """``values`` as raw little-endian ``dtype`` bytes (the wire's width; exact for map values, which
+    all came through that wire: counts fit u4, extremes are float32 values)."""
+    return (values if values.dtype == dtype else values.astype(dtype)).tobytes()
+
+
+def state_blob(mission: str, snap: ContributionSnapshot, res_m: float, gia_support: str) -> bytes:
+    """``codec.encode(state_of(...))``, byte for byte, straight from the dense arrays.
+
+    The models' route validates every array of a (typically full) tile again: ~0.3 ms a contribution,
+    which made the store thread cost more CPU than the merge of the deltas it persists. The map's
+    values are valid by construction; only a count above the wire's u4 (which no TileState could carry)
+    sends the contribution through the models, whose error then names it.
+    """
+    data = snap.data
+    layers: dict[str, dict[str, bytes]] = {}
+    for name, stats in data.stats.items():
+        n = stats.n
+        k = np.flatnonzero(n)
+        if not k.size:
+            continue
+        if k.size == CELLS_PER_TILE:
+            fields = (n, stats.mean, stats.m2, stats.min, stats.max)
+            k_raw = _CELL_K.tobytes()
+        else:
+            fields = (n[k], stats.mean[k], stats.m2[k], stats.min[k], stats.max[k])
+            k_raw = k.astype(_U2).tobytes()
+        if int(fields[0].max()) > _U4_MAX:
+            return codec.encode(state_of(mission, snap, res_m, gia_support))
+        layers[name] = {"k": k_raw, "n": _wire(fields[0], _U4), "mean": _wire(fields[1], _F8),
+                        "m2": _wire(fields[2], _F8), "min": _wire(fields[3], _F4), "max": _wire(fields[4], _F4)}
+    k = np.flatnonzero((data.footholds > 0) | (data.events > 0))
+    if k.size:
+        fh, ev = (data.footholds, data.events) if k.size == CELLS_PER_TILE else (data.footholds[k], data.events[k])
+        if max(int(fh.max()), int(ev.max())) > _U4_MAX:
+            return codec.encode(state_of(mission, snap, res_m, gia_support))
+        layers[SLIP_LAYER] = {"k": k.astype(_U2).tobytes(), "footholds": _wire(fh, _U4), "events": _wire(ev, _U4)}
+    policy = "stance" if gia_support == "stance" else "stride"
+    body = {"v": SCHEMA_VERSION, "kind": TileState.KIND, "mission": mission, "agent": snap.agent,
+            "epoch": snap.epoch, "tile": [snap.tx, snap.ty], "res": float(res_m), "T": TILE_CELLS,
+            "seq": snap.seq, "t": float(snap.t), "gia_support": policy, "layers": layers}
+    blob: bytes = msgpack.packb(body, use_bin_type=True)
+    return blob
+
+
 class Store:
     """One SQLite connection (use it on one thread only)."""
 
@@ -115,7 +170,7 @@ class Store:
         """One transaction for everything pending; returns the number of contributions written."""
         rows = []
         for mission, snap, res_m, gia in pending.contributions:
-            blob = codec.encode(state_of(mission, snap, res_m, gia))
+            blob = state_blob(mission, snap, res_m, gia)
             rows.append((mission, snap.agent, snap.epoch, snap.tx, snap.ty, snap.seq, blob))
         try:
             with self._db:

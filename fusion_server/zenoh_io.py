@@ -1,7 +1,12 @@
 """The fusion server's Zenoh side: session, subscribers, queryables, fused updates, resync queries.
 
-Callbacks run on Zenoh's threads and must never stall them (notes/zenoh.md): the subscribers only
-hand ``(kind, key, bytes)`` to :meth:`Ingest.offer`; the queryables read the registry under its lock
+Zenoh's receive path must never stall (notes/zenoh.md). Deltas — tens of thousands a second — go into
+the subscriber's bounded :class:`zenoh.handlers.RingChannel` (Zenoh's side of it never blocks: when
+full it drops the oldest sample, a gap that the resync heals) and the ingest thread drains it in bulk
+(:meth:`ZenohIO.drain_deltas`): no Python callback runs per delta, so nothing competes with the
+ingest for the GIL on every sample. Ring drops are not counted by Zenoh; they show up as
+``deltas_gap`` and resyncs. The rare messages (statuses, liveliness) keep callbacks that only hand
+``(kind, key, bytes)`` to :meth:`Ingest.offer`; the queryables read the registry under its lock
 (a few ms at most) and drop the query at once. State queries (``session.get`` with consolidation
 ``NONE``, one reply per epoch the agent holds) run on :class:`Resyncer` worker threads, never on the
 ingest thread, deduplicated per tile and rate-limited per tile.
@@ -20,7 +25,7 @@ from typing import Literal
 import zenoh
 
 from fusion_server.fused_map import MissionMap
-from fusion_server.ingest import Ingest
+from fusion_server.ingest import Ingest, Item
 from fusion_server.registry import Registry
 from fusion_server.settings import FusionSettings
 from schemas import codec, keys
@@ -149,6 +154,7 @@ class ZenohIO:
         self.session: zenoh.Session | None = None
         self.resyncer: Resyncer | None = None
         self._ke_cache: dict[str, zenoh.KeyExpr] = {}
+        self._deltas: zenoh.handlers.Handler[zenoh.Sample] | None = None
 
     @contextlib.contextmanager
     def open(self) -> Iterator[ZenohIO]:
@@ -158,8 +164,12 @@ class ZenohIO:
             self.resyncer = Resyncer(session, self.ingest, self.registry, self.settings)
             self.resyncer.start()
             entities: list[zenoh.Subscriber[None] | zenoh.Queryable[None]] = []
+            deltas: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]] | None = None
             try:
-                entities.append(session.declare_subscriber(keys.all_deltas(), self._on_delta))
+                deltas = session.declare_subscriber(
+                    keys.all_deltas(), zenoh.handlers.RingChannel(self.settings.ingest_queue))
+                self._deltas = deltas.handler
+                self.ingest.set_delta_source(self.drain_deltas)
                 entities.append(session.declare_subscriber(keys.all_status(), self._on_status))
                 entities.append(session.liveliness().declare_subscriber(
                     keys.all_agent_tokens(), self._on_token, history=True))
@@ -167,6 +177,11 @@ class ZenohIO:
                 entities.append(session.declare_queryable(keys.all_fused_tiles(), self._on_tiles))
                 yield self
             finally:
+                self.ingest.set_delta_source(None)  # what the ring holds moves to the inbox first
+                if deltas is not None:
+                    with contextlib.suppress(Exception):
+                        deltas.undeclare()
+                self._deltas = None
                 for entity in entities:
                     with contextlib.suppress(Exception):
                         entity.undeclare()
@@ -186,10 +201,25 @@ class ZenohIO:
         if self.resyncer is not None:
             self.resyncer.request(mission, agent, tx, ty)
 
-    # ---- subscriber callbacks: enqueue only ---------------------------------------------------
+    # ---- inputs: the delta ring (drained by the ingest thread), callbacks that only enqueue ---
 
-    def _on_delta(self, sample: zenoh.Sample) -> None:
-        self.ingest.offer("delta", str(sample.key_expr), sample.payload.to_bytes())
+    def drain_deltas(self, max_items: int) -> list[Item]:
+        """Up to ``max_items`` deltas from the subscriber's ring, without waiting (ingest thread)."""
+        handler = self._deltas
+        if handler is None:
+            return []
+        try_recv = handler.try_recv
+        out: list[Item] = []
+        append = out.append
+        try:
+            for _ in range(max_items):
+                sample = try_recv()
+                if sample is None:
+                    break
+                append(("delta", str(sample.key_expr), sample.payload.to_bytes()))
+        except zenoh.ZError:  # the subscriber was undeclared under us (closing): keep what we have
+            pass
+        return out
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         self.ingest.offer("status", str(sample.key_expr), sample.payload.to_bytes())

@@ -10,11 +10,12 @@ from pathlib import Path
 
 import numpy as np
 
-from fusion_server.fused_map import MissionMap
+from fusion_server.fused_map import ContributionSnapshot, MissionMap
 from fusion_server.registry import Registry
 from fusion_server.service import FusionService
 from fusion_server.settings import FusionSettings
-from fusion_server.store import MissionRow, PendingWrites, Store, StoreWriter
+from fusion_server.store import MissionRow, PendingWrites, Store, StoreWriter, state_blob, state_of
+from schemas import codec
 from schemas.cellstats import CellStats
 from schemas.messages import AgentStatus, Pose, SlipLayer, StatsLayer, TileDelta, Twist
 from schemas.tile import TileData
@@ -152,3 +153,18 @@ def test_store_writer_group_commits_and_flushes(tmp_path: Path) -> None:
     assert sum(commits) >= 2
     with Store(tmp_path / "w.sqlite") as store:
         assert sorted((s.tx, s.ty, s.seq) for s in store.contributions("m")) == [(0, 0, 3), (1, 0, 1)]
+
+
+def test_the_fast_blob_is_the_tile_state_encoding_byte_for_byte() -> None:
+    rng = np.random.default_rng(9)
+    mm = filled_map(rng)
+    full = TileData()
+    k = np.arange(1024)
+    full.stats["cot"].put(k, CellStats(n=np.full(1024, 3), mean=rng.normal(size=1024), m2=rng.random(1024),
+                                       min=np.full(1024, -1.5), max=np.full(1024, 2.25)))
+    full.footholds[:] = 1
+    snaps = [*mm.take_dirty(), ContributionSnapshot("c", 3, 5, -5, 9, 4.5, full)]
+    assert len(snaps) == 7
+    for policy in ("stride", "stance"):
+        for snap in snaps:
+            assert state_blob("m", snap, RES, policy) == codec.encode(state_of("m", snap, RES, policy))
