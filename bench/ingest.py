@@ -4,7 +4,8 @@ Phase 1: a FusionService (the router, in this process) ingests N deltas — 64 t
 the five layers, spread over agents × tiles — that a separate (spawned) process publishes as fast as
 Zenoh lets it (congestion control BLOCK, so nothing is lost at the source). The rate is N over the
 time from the first delta received to the last one merged, and again up to the group commit that
-persisted it (decode, validate, merge, persist).
+persisted it (decode, validate, merge, persist). The server takes deltas from its subscriber's ring
+channel (drops there are not counted by Zenoh: they would show as ``gaps``, and ``applied`` < N).
 
 Phase 2, same run, same payloads: a bare zenoh-python router session in this process whose
 subscriber callback only msgpack-decodes each payload: the ceiling a Python subscriber reaches.
@@ -151,8 +152,13 @@ def bench_fusion(n: int, agents: int, tiles: int, db: Path) -> dict[str, Any]:
         t0 = time.perf_counter()
         go.set()
         deadline = time.monotonic() + 300
+        seen, stalled_at = -1, time.monotonic()
         while counters["deltas_received"] + counters["queue_dropped"] < n and time.monotonic() < deadline:
-            time.sleep(0.002)
+            time.sleep(0.005)  # this thread's polling is counted in the process's CPU: keep it rare
+            if counters["deltas_received"] != seen:
+                seen, stalled_at = counters["deltas_received"], time.monotonic()
+            elif time.monotonic() - stalled_at > 5.0:  # the ring dropped some: they will never come
+                break
         service.ingest.wait_idle(60)
         t_merged = time.perf_counter()
         service.flush(30)

@@ -6,10 +6,10 @@ order (``seq == last+1``); older seqs are duplicates, newer ones are gaps that t
 state query. A ``TileState`` (the cumulative merge of deltas ``1..seq``) replaces ``C`` when it is newer.
 
 The hot path is :meth:`MissionMap.merge_columns`: many deltas at once, given as concatenated columns
-(:class:`DeltaColumns`). Every delta accepted in a batch is grouped by ``(contribution, k)`` with one
-sort and ``reduceat``s (the parallel CellStats merge, exact and order-free), and every touched
-contribution then takes one vectorised ``merge_at`` per layer, whatever the number of deltas — which is
-what lets the server keep up with tens of thousands of deltas per second.
+(:class:`DeltaColumns`). Per layer, every accepted entry of the batch and the current value of each
+cell it touches are grouped by ``(contribution, k)`` and merged with a few bincounts (the parallel
+CellStats merge in closed form, exact and order-free), whatever the number of deltas — which is what
+lets the server keep up with tens of thousands of deltas per second.
 
 Fused tiles are lazy: writes only merge into ``C`` and mark the tile stale; a read (``fused_tile``,
 ``bounds``) rebuilds a stale tile from its contributions and caches it until the next change. Writes
@@ -24,7 +24,7 @@ from __future__ import annotations
 import enum
 import math
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -47,6 +47,8 @@ IntArray = npt.NDArray[np.int64]
 _K_BITS = CELLS_PER_TILE.bit_length() - 1
 _K_MASK = CELLS_PER_TILE - 1
 assert 1 << _K_BITS == CELLS_PER_TILE
+_DENSE_FILL = 2
+"""A layer's merge goes dense (whole rows) with at least one entry per this many cells of its slots."""
 
 
 class ApplyResult(enum.Enum):
@@ -128,7 +130,11 @@ def _merge_grouped(fields: dict[str, np.ndarray], rows: IntArray, g: IntArray, v
     bincount runs over the touched cells only. The cell's current value joins its group as one more
     entry, so one pass does both the grouping and the merge into the pool: for CellStats the parallel
     update in closed form (``N = Σ n``, ``M = Σ n·mean / N``, ``m2 = Σ m2 + Σ n·(mean - M)²``, the sums
-    over the new entries and the cell's old value); slip counters add."""
+    over the new entries and the cell's old value); slip counters add. A batch with at least one entry
+    per ``_DENSE_FILL`` cells of its slots skips the compaction (see :func:`_merge_dense`)."""
+    if g.shape[0] * _DENSE_FILL >= size:
+        _merge_dense(fields, rows, g, values, size, slip)
+        return
     mark = np.zeros(size, np.bool_)
     mark[g] = True
     touched = np.flatnonzero(mark)
@@ -165,6 +171,42 @@ def _merge_grouped(fields: dict[str, np.ndarray], rows: IntArray, g: IntArray, v
     m2_flat[idx] = m2
     min_flat[idx] = np.minimum(min_flat[idx], vmin)
     max_flat[idx] = np.maximum(max_flat[idx], vmax)
+
+
+def _merge_dense(fields: dict[str, np.ndarray], rows: IntArray, g: IntArray, values: dict[str, np.ndarray],
+                 size: int, slip: bool) -> None:
+    """:func:`_merge_grouped` over whole rows: under a heavy load a batch holds many deltas per
+    contribution, most of each tile's cells are touched, and contiguous row copies plus bincounts over
+    the slots' cells beat compacting the touched ones (one random scatter and gather per entry fewer).
+    Untouched cells come out bit for bit as they were (their mean is kept, the other sums add 0)."""
+    shape = (rows.shape[0], CELLS_PER_TILE)
+    if slip:
+        for f in SLIP_FIELDS:
+            fields[f][rows] += np.bincount(g, weights=values[f], minlength=size).astype(np.int64).reshape(shape)
+        return
+    n_arr, mean_arr, m2_arr, min_arr, max_arr = (fields[f] for f in STATS_FIELDS)
+    n0 = n_arr[rows].reshape(-1)
+    mean0 = mean_arr[rows].reshape(-1)
+    n0_f = n0.astype(np.float64)
+    n_e = values["n"].astype(np.float64)
+    mean_e = values["mean"]
+    n_new = np.bincount(g, weights=n_e, minlength=size)
+    mean = mean0.copy()
+    np.divide(np.bincount(g, weights=n_e * mean_e, minlength=size) + n0_f * mean0, n0_f + n_new, out=mean,
+              where=n_new > 0)
+    dev_e = mean_e - mean[g]
+    dev0 = mean0 - mean
+    m2 = m2_arr[rows].reshape(-1) + np.bincount(g, weights=values["m2"] + n_e * (dev_e * dev_e), minlength=size)
+    m2 += n0_f * (dev0 * dev0)
+    vmin = min_arr[rows].reshape(-1)
+    vmax = max_arr[rows].reshape(-1)
+    np.minimum.at(vmin, g, values["min"].astype(np.float64))  # same dtype: ufunc.at is slow when it casts
+    np.maximum.at(vmax, g, values["max"].astype(np.float64))
+    n_arr[rows] = (n0 + n_new.astype(np.int64)).reshape(shape)
+    mean_arr[rows] = mean.reshape(shape)
+    m2_arr[rows] = m2.reshape(shape)
+    min_arr[rows] = vmin.reshape(shape)
+    max_arr[rows] = vmax.reshape(shape)
 
 
 class _TilePool:
@@ -304,7 +346,9 @@ class ContributionSnapshot:
     ty: int
     seq: int
     t: float
-    data: TileData
+    data: TileData | None
+    """None once ``blob`` holds the stored form (:meth:`MissionMap.take_dirty` with ``encode``)."""
+    blob: bytes | None = None
 
 
 class MissionMap:
@@ -444,6 +488,8 @@ class MissionMap:
         count = 0
         for snap in contributions:
             key = (snap.agent, snap.epoch, snap.tx, snap.ty)
+            if snap.data is None:
+                raise ValueError(f"snapshot {key} carries no data to restore")
             contrib = self._contrib.get(key) or self._new_contribution(key)
             _overwrite(contrib.data, snap.data)
             contrib.seq, contrib.t = snap.seq, snap.t
@@ -465,11 +511,21 @@ class MissionMap:
         self._changed.clear()
         return tiles
 
-    def take_dirty(self) -> list[ContributionSnapshot]:
-        """Copies of the contributions changed since the previous call (for a group commit)."""
+    def take_dirty(self, encode: Callable[[ContributionSnapshot], bytes] | None = None
+                   ) -> list[ContributionSnapshot]:
+        """The contributions changed since the previous call (for a group commit): copies of their
+        data, or with ``encode`` their stored form, computed right here from the live arrays (under
+        the caller's lock) — which spares copying every changed tile first (~50 µs a full tile)."""
         keys_ = list(self._dirty)
         self._dirty.clear()
         contribs = [self._contrib[key] for key in keys_]
+        if encode is not None:
+            out = []
+            for key, c in zip(keys_, contribs, strict=True):
+                snap = ContributionSnapshot(key[0], key[1], key[2], key[3], c.seq, c.t, c.data)
+                snap.blob, snap.data = encode(snap), None
+                out.append(snap)
+            return out
         copies = self._pool.copy_rows([c.row for c in contribs])
         return [ContributionSnapshot(key[0], key[1], key[2], key[3], c.seq, c.t, data)
                 for key, c, data in zip(keys_, contribs, copies, strict=True)]

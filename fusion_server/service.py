@@ -11,6 +11,7 @@ wait is bounded by ``stop_timeout_s`` so it cannot hang.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import time
 from typing import Any
@@ -20,12 +21,16 @@ from fusion_server.fused_map import ContributionSnapshot
 from fusion_server.ingest import Ingest
 from fusion_server.registry import Registry
 from fusion_server.settings import FusionSettings
-from fusion_server.store import MissionRow, PendingWrites, Store, StoreWriter
+from fusion_server.store import MissionRow, PendingWrites, Store, StoreWriter, state_blob
 from fusion_server.zenoh_io import ZenohIO
 from schemas.errors import WireError
 from schemas.messages import AgentStatus
 
 log = logging.getLogger(__name__)
+
+
+def _blob(mission: str, res_m: float, gia_support: str, snap: ContributionSnapshot) -> bytes:
+    return state_blob(mission, snap, res_m, gia_support)
 
 
 class FusionService:
@@ -119,7 +124,8 @@ class FusionService:
         return count
 
     def _collect(self) -> PendingWrites:
-        """What changed since the previous commit (called by the store thread; copies under the lock)."""
+        """What changed since the previous commit (called by the store thread): the changed contributions
+        encoded under the lock straight from the live tiles (a few ms a commit at most), the rest copied."""
         with self.registry.lock:
             missions = []
             contributions: list[tuple[str, ContributionSnapshot, float, str]] = []
@@ -127,7 +133,8 @@ class FusionService:
                 if m not in self._persisted_missions:
                     missions.append(MissionRow(m, mm.res_m, mm.gia_support))
                     self._persisted_missions.add(m)
-                contributions.extend((m, snap, mm.res_m, mm.gia_support) for snap in mm.take_dirty())
+                snaps = mm.take_dirty(functools.partial(_blob, m, mm.res_m, mm.gia_support))
+                contributions.extend((m, snap, mm.res_m, mm.gia_support) for snap in snaps)
             agents = [(m, a, status, seen) for (m, a), (status, seen) in self.ingest.pending_agents.items()]
             self.ingest.pending_agents = {}
             dead, self.ingest.pending_dead = self.ingest.pending_dead, []

@@ -83,6 +83,8 @@ class PendingWrites:
 def state_of(mission: str, snap: ContributionSnapshot, res_m: float, gia_support: str) -> TileState:
     """The contribution as the wire's cumulative TileState (what the store keeps as its blob)."""
     policy: Literal["stride", "stance"] = "stance" if gia_support == "stance" else "stride"
+    if snap.data is None:
+        raise ValueError("a snapshot without data has only its blob")
     layers, slip = snap.data.sparse_layers()
     return TileState(mission=mission, agent=snap.agent, epoch=snap.epoch, tile=(snap.tx, snap.ty),
                      res=res_m, seq=snap.seq, t=snap.t, gia_support=policy, layers=layers, slip=slip)
@@ -108,6 +110,8 @@ def state_blob(mission: str, snap: ContributionSnapshot, res_m: float, gia_suppo
     sends the contribution through the models, whose error then names it.
     """
     data = snap.data
+    if data is None:
+        raise ValueError("a snapshot without data has only its blob")
     layers: dict[str, dict[str, bytes]] = {}
     for name, stats in data.stats.items():
         n = stats.n
@@ -148,6 +152,9 @@ class Store:
             if self.path.parent and not self.path.parent.exists():
                 self.path.parent.mkdir(parents=True, exist_ok=True)
             self._db = sqlite3.connect(self.path, timeout=10.0)
+            # for a new file only (an existing one keeps its own): a full tile's blob (~133 KiB) then
+            # spans 9 pages instead of 33, ~30 % less CPU per group commit
+            self._db.execute("PRAGMA page_size=16384")
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=NORMAL")
             self._db.executescript(SCHEMA)
@@ -170,7 +177,7 @@ class Store:
         """One transaction for everything pending; returns the number of contributions written."""
         rows = []
         for mission, snap, res_m, gia in pending.contributions:
-            blob = state_blob(mission, snap, res_m, gia)
+            blob = snap.blob if snap.blob is not None else state_blob(mission, snap, res_m, gia)
             rows.append((mission, snap.agent, snap.epoch, snap.tx, snap.ty, snap.seq, blob))
         try:
             with self._db:

@@ -8,6 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from fusion_server import fused_map
 from fusion_server.fused_map import ApplyResult, MissionMap, columns_of
 from schemas.cellstats import CellStats
 from schemas.limits import STATS_LAYERS
@@ -232,3 +233,23 @@ def test_fused_equals_offline_merge_under_loss_dup_reorder(
         assert_tile_equal(mm.agent_tile("a", *tile), merged(only_a))
     assert sorted(mm.applied("b")) == sorted(
         (e, t[0], t[1], len(ds)) for (a, e, t), ds in streams.items() if a == "b")
+
+
+@pytest.mark.parametrize("dense_fill", [0, 10**9])  # never / always the whole-row merge
+def test_sparse_and_dense_merges_both_equal_the_offline_merge(
+        dense_fill: int, rng: np.random.Generator, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(fused_map, "_DENSE_FILL", dense_fill)
+    streams = [[make_delta(rng, agent, 1, tile, s, cells=64) for s in range(1, 9)]
+               for agent in ("a", "b") for tile in ((0, 0), (-1, 2))]
+    wire = [d for round_ in zip(*streams, strict=True) for d in round_]  # each stream in seq order
+    wire += wire[5:20]  # duplicates
+    mm = MissionMap("m", RES, "stride")
+    results = []
+    for i in range(0, len(wire), 7):
+        results += mm.merge_columns(columns_of(wire[i:i + 7]))
+        mm.finish_batch()
+    assert results.count(ApplyResult.APPLIED) == 32 and results.count(ApplyResult.DUPLICATE) == 15
+    for tile in ((0, 0), (-1, 2)):
+        assert_tile_equal(mm.fused_tile(*tile), merged([d for ds in streams for d in ds if d.tile == tile]))
+        assert_tile_equal(mm.agent_tile("b", *tile),
+                          merged([d for ds in streams for d in ds if d.tile == tile and d.agent == "b"]))

@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import socket
 import sqlite3
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -234,6 +235,36 @@ def test_full_queue_drops_and_counts() -> None:
     assert accepted.count(False) == 4
     assert registry.counters["queue_dropped"] == 4 and registry.counters["queue_dropped_delta"] == 4
 
+
+
+def test_the_ingest_thread_pulls_deltas_from_its_source_and_a_detach_keeps_the_rest() -> None:
+    """The delta source (Zenoh's ring channel in the service) is drained in bulk by the ingest thread;
+    wait_idle covers what the source held when it was called; detaching hands the rest to the inbox."""
+    ingest, registry, _ = ingest_alone()
+    pending = [("delta", KEY, codec.encode(good_delta(s))) for s in range(1, 6)]
+    pulls: list[int] = []
+    lock = threading.Lock()
+
+    def source(max_items: int) -> list[tuple[str, str, bytes]]:
+        with lock:
+            taken = pending[:max_items]
+            del pending[:max_items]
+        pulls.append(len(taken))
+        return taken
+
+    ingest.set_delta_source(source)
+    ingest.start()
+    try:
+        assert ingest.wait_idle(10.0)
+        assert registry.missions["m"].applied_seq("a", 11, 0, 0) == 5 and 5 in pulls  # one bulk pull
+        with lock:
+            pending.extend(("delta", KEY, codec.encode(good_delta(s))) for s in range(6, 9))
+        ingest.set_delta_source(None)  # whatever the thread has not pulled yet moves to the inbox
+        assert not pending and ingest.wait_idle(10.0)
+        assert registry.missions["m"].applied_seq("a", 11, 0, 0) == 8
+        assert registry.counters["deltas_applied"] == 8 and registry.counters["deltas_gap"] == 0
+    finally:
+        ingest.stop()
 
 # ---- the fast path accepts exactly what the codec accepts ---------------------------------------
 

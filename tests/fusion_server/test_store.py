@@ -168,3 +168,20 @@ def test_the_fast_blob_is_the_tile_state_encoding_byte_for_byte() -> None:
     for policy in ("stride", "stance"):
         for snap in snaps:
             assert state_blob("m", snap, RES, policy) == codec.encode(state_of("m", snap, RES, policy))
+
+
+def test_take_dirty_encodes_under_the_lock_what_a_copy_would_store(tmp_path: Path) -> None:
+    rng = np.random.default_rng(10)
+    mm, twin = filled_map(rng), filled_map(np.random.default_rng(10))
+    copies = {(s.agent, s.epoch, s.tx, s.ty): s for s in twin.take_dirty()}
+    encoded = mm.take_dirty(lambda snap: state_blob("m", snap, RES, "stride"))
+    assert len(encoded) == len(copies) == 6 and mm.take_dirty() == []
+    for snap in encoded:
+        assert snap.data is None and snap.blob is not None
+        assert snap.blob == state_blob("m", copies[(snap.agent, snap.epoch, snap.tx, snap.ty)], RES, "stride")
+    with Store(tmp_path / "e.sqlite") as store:
+        store.write(PendingWrites([MissionRow("m", RES, "stride")], [("m", s, RES, "stride") for s in encoded], [], []))
+        again = MissionMap("m", RES, "stride")
+        assert again.restore(store.contributions("m")) == 6
+    for tile in mm.tiles():
+        assert_same(again.fused_tile(*tile), mm.fused_tile(*tile))
