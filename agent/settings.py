@@ -10,28 +10,24 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
-from pydantic import Field, ValidationError, field_validator
-from pydantic_settings import (
-    BaseSettings,
-    NoDecode,
-    PydanticBaseSettingsSource,
-    SettingsConfigDict,
-    TomlConfigSettingsSource,
-)
+from pydantic import Field, field_validator
+from pydantic_settings import NoDecode, SettingsConfigDict
 
 from agent.errors import SettingsError
 from agent.faults import FaultConfig
 from schemas.limits import DEFAULT_RES_M, ID_PATTERN
+from schemas.settings import ProgramSettings, SettingsFileError, load_program_settings, split_list
 
 DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
 
 
-class AgentSettings(BaseSettings):
+class AgentSettings(ProgramSettings):
     """Everything a scout process needs to know (identity, Zenoh, input, storage, faults)."""
 
-    model_config = SettingsConfigDict(env_prefix="SCOUTMAP_", extra="forbid", frozen=True)
+    model_config = SettingsConfigDict(**{**ProgramSettings.model_config, "frozen": True})
+    TOML_TABLE: ClassVar[str | None] = "scout_agent"
 
     # ---- identity and map ---------------------------------------------------------------------
     mission: str = Field(default="mission", pattern=ID_PATTERN)
@@ -81,17 +77,7 @@ class AgentSettings(BaseSettings):
     @field_validator("connect", mode="before")
     @classmethod
     def _split_connect(cls, value: Any) -> Any:
-        if isinstance(value, str):
-            text = value.strip()
-            if text.startswith("["):
-                import json
-
-                try:
-                    return json.loads(text)
-                except ValueError as err:
-                    raise ValueError(f"connect: not a JSON list ({err})") from None
-            return [part.strip() for part in text.split(",") if part.strip()]
-        return value
+        return split_list(value)
 
     @field_validator("connect")
     @classmethod
@@ -115,17 +101,6 @@ class AgentSettings(BaseSettings):
             raise ValueError("must be finite")
         return value
 
-    @classmethod
-    def settings_customise_sources(
-        cls,
-        settings_cls: type[BaseSettings],
-        init_settings: PydanticBaseSettingsSource,
-        env_settings: PydanticBaseSettingsSource,
-        dotenv_settings: PydanticBaseSettingsSource,
-        file_secret_settings: PydanticBaseSettingsSource,
-    ) -> tuple[PydanticBaseSettingsSource, ...]:
-        """Flags, then environment, then the TOML file (when a subclass names one); no .env files."""
-        return init_settings, env_settings, TomlConfigSettingsSource(settings_cls)
 
     def fault_config(self) -> FaultConfig:
         return FaultConfig(
@@ -144,24 +119,10 @@ def load_settings(config_file: Path | None = None, **overrides: Any) -> AgentSet
 
     Raises :class:`SettingsError` naming the bad field (never a raw pydantic traceback at the CLI).
     """
-    cls: type[AgentSettings] = AgentSettings
-    if config_file is not None:
-        path = Path(config_file)
-        if not path.is_file():
-            raise SettingsError(f"--config {path}: no such file")
-        config = {**AgentSettings.model_config, "toml_file": path}
-        cls = type("AgentSettingsFromFile", (AgentSettings,), {"model_config": config})
     try:
-        settings = cls(**{k: v for k, v in overrides.items() if v is not None})
-    except ValidationError as err:
-        first = err.errors()[0]
-        where = ".".join(str(p) for p in first["loc"]) or "settings"
-        raise SettingsError(f"{where}: {first['msg']}") from None
-    except ValueError as err:  # e.g. a TOML file that does not parse
-        raise SettingsError(f"settings: {err}") from None
-    if type(settings) is not AgentSettings:  # hand out the plain class (pickles, compares, prints)
-        settings = AgentSettings.model_construct(**settings.model_dump())
-    return settings
+        return load_program_settings(AgentSettings, config_file, **overrides)
+    except SettingsFileError as err:
+        raise SettingsError(str(err)) from None
 
 
 __all__ = ["DEFAULT_CONNECT", "AgentSettings", "load_settings"]

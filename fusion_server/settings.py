@@ -16,64 +16,23 @@ List-valued environment variables accept JSON (``["tcp/127.0.0.1:7447"]``) or co
 
 from __future__ import annotations
 
-import contextvars
-import json
-import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, ClassVar, Literal
 
 from pydantic import Field, field_validator
-from pydantic_settings import (
-    BaseSettings,
-    NoDecode,
-    PydanticBaseSettingsSource,
-    SettingsConfigDict,
-)
+from pydantic_settings import NoDecode
 
 from fusion_server.errors import SettingsError
 from schemas.limits import DEFAULT_RES_M
+from schemas.settings import ProgramSettings, SettingsFileError, load_program_settings, split_list
 
 ZenohModeName = Literal["router", "peer", "client"]
 
-_TOML_FILE: contextvars.ContextVar[Path | None] = contextvars.ContextVar("scoutmap_toml_file", default=None)
 
-
-class _TomlSource(PydanticBaseSettingsSource):
-    """The ``--config`` TOML file (chosen per :func:`load_settings` call through a context variable)."""
-
-    def get_field_value(self, field: Any, field_name: str) -> tuple[Any, str, bool]:  # pragma: no cover
-        return None, field_name, False
-
-    def __call__(self) -> dict[str, Any]:
-        path = _TOML_FILE.get()
-        if path is None:
-            return {}
-        try:
-            data = tomllib.loads(Path(path).read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise SettingsError(f"config file {path} does not exist") from None
-        except tomllib.TOMLDecodeError as err:
-            raise SettingsError(f"config file {path} is not valid TOML: {err}") from None
-        table = data.get("fusion_server", data)
-        unknown = sorted(set(table) - set(self.settings_cls.model_fields))
-        if unknown:
-            raise SettingsError(f"config file {path}: unknown keys {unknown}")
-        return dict(table)
-
-
-def _split_list(value: Any) -> Any:
-    if isinstance(value, str):
-        text = value.strip()
-        if text.startswith("["):
-            return json.loads(text)
-        return [part.strip() for part in text.split(",") if part.strip()]
-    return value
-
-
-class FusionSettings(BaseSettings):
+class FusionSettings(ProgramSettings):
     """Every option of ``fusion-server`` (DESIGN.md "Processes"); units in the names."""
 
-    model_config = SettingsConfigDict(env_prefix="SCOUTMAP_", extra="forbid", validate_default=True)
+    TOML_TABLE: ClassVar[str | None] = "fusion_server"
 
     # ---- Zenoh ----------------------------------------------------------------------------------
     listen: Annotated[list[str], NoDecode] = Field(
@@ -107,18 +66,7 @@ class FusionSettings(BaseSettings):
     @field_validator("listen", "connect", mode="before")
     @classmethod
     def _lists(cls, value: Any) -> Any:
-        return _split_list(value)
-
-    @classmethod
-    def settings_customise_sources(
-        cls,
-        settings_cls: type[BaseSettings],
-        init_settings: PydanticBaseSettingsSource,
-        env_settings: PydanticBaseSettingsSource,
-        dotenv_settings: PydanticBaseSettingsSource,
-        file_secret_settings: PydanticBaseSettingsSource,
-    ) -> tuple[PydanticBaseSettingsSource, ...]:
-        return init_settings, env_settings, _TomlSource(settings_cls)
+        return split_list(value)
 
     # ---- derived --------------------------------------------------------------------------------
 
@@ -138,17 +86,9 @@ class FusionSettings(BaseSettings):
 
 
 def load_settings(config: Path | str | None = None, **overrides: Any) -> FusionSettings:
-    """Settings from ``overrides`` > environment > TOML ``config`` > defaults.
-
-    ``overrides`` whose value is ``None`` are ignored, so a CLI can pass every flag unconditionally.
-    Raises :class:`SettingsError` for a bad file or value.
-    """
-    token = _TOML_FILE.set(Path(config) if config is not None else None)
+    """Settings from ``overrides`` > environment > TOML ``config`` > defaults (``None`` overrides are
+    ignored, so a CLI can pass every flag); raises :class:`SettingsError` for a bad file or value."""
     try:
-        return FusionSettings(**{k: v for k, v in overrides.items() if v is not None})
-    except SettingsError:
-        raise
-    except Exception as err:  # pydantic ValidationError, JSON errors of list variables
-        raise SettingsError(f"invalid settings: {err}") from None
-    finally:
-        _TOML_FILE.reset(token)
+        return load_program_settings(FusionSettings, config, **overrides)
+    except SettingsFileError as err:
+        raise SettingsError(str(err)) from None

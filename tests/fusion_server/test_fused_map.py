@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from fusion_server import fused_map
+from fusion_server import tile_pool
 from fusion_server.fused_map import ApplyResult, MissionMap, columns_of
 from schemas.cellstats import CellStats
 from schemas.limits import STATS_LAYERS
@@ -238,7 +238,7 @@ def test_fused_equals_offline_merge_under_loss_dup_reorder(
 @pytest.mark.parametrize("dense_fill", [0, 10**9])  # never / always the whole-row merge
 def test_sparse_and_dense_merges_both_equal_the_offline_merge(
         dense_fill: int, rng: np.random.Generator, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(fused_map, "_DENSE_FILL", dense_fill)
+    monkeypatch.setattr(tile_pool, "_DENSE_FILL", dense_fill)
     streams = [[make_delta(rng, agent, 1, tile, s, cells=64) for s in range(1, 9)]
                for agent in ("a", "b") for tile in ((0, 0), (-1, 2))]
     wire = [d for round_ in zip(*streams, strict=True) for d in round_]  # each stream in seq order
