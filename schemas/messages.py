@@ -142,6 +142,17 @@ def _check_digest(digest: list[tuple[int, int, int]], field: str) -> None:
             raise WireError("invalid", f"digest entry {(tx, ty, seq)}: seq starts at 1", field)
 
 
+def _check_sparse_layer(layer: StatsLayer | SlipLayer, dtypes: dict[str, str]) -> None:
+    """Dtypes, equal lengths and the ``k`` rules of one sparse layer (StatsLayer or SlipLayer)."""
+    for name, dtype in dtypes.items():
+        check_array(getattr(layer, name), name, dtype, (None,))
+    k = layer.k
+    for name in dtypes:
+        if getattr(layer, name).shape[0] != k.shape[0]:
+            raise WireError("invalid", f"length {getattr(layer, name).shape[0]} != len(k) {k.shape[0]}", name)
+    _check_k(k, "k")
+
+
 # ---- tile payloads --------------------------------------------------------------------------------
 
 class StatsLayer(_Model):
@@ -162,13 +173,7 @@ class StatsLayer(_Model):
     def _check(self, info: ValidationInfo) -> StatsLayer:
         if _is_prevalidated(info):
             return self
-        for name, dtype in self.DTYPES.items():
-            check_array(getattr(self, name), name, dtype, (None,))
-        size = self.k.shape[0]
-        for name in self.DTYPES:
-            if getattr(self, name).shape[0] != size:
-                raise WireError("invalid", f"length {getattr(self, name).shape[0]} != len(k) {size}", name)
-        _check_k(self.k, "k")
+        _check_sparse_layer(self, self.DTYPES)
         if not bool((self.n >= 1).all()):
             raise WireError("invalid", "n must be >= 1", "n")
         return self
@@ -209,13 +214,7 @@ class SlipLayer(_Model):
     def _check(self, info: ValidationInfo) -> SlipLayer:
         if _is_prevalidated(info):
             return self
-        for name, dtype in self.DTYPES.items():
-            check_array(getattr(self, name), name, dtype, (None,))
-        size = self.k.shape[0]
-        for name in self.DTYPES:
-            if getattr(self, name).shape[0] != size:
-                raise WireError("invalid", f"length {getattr(self, name).shape[0]} != len(k) {size}", name)
-        _check_k(self.k, "k")
+        _check_sparse_layer(self, self.DTYPES)
         return self
 
 
