@@ -7,11 +7,21 @@ report exactly which values it used (the paper does not give its own; see notes/
 from __future__ import annotations
 
 import time
-from typing import Literal
+from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from schemas.limits import DEFAULT_RES_M, ID_PATTERN
+
+
+def check_robot_name(value: str) -> str:
+    """A robot is named like its example-robot-data folder: no path separators (the name becomes a path)."""
+    if not value or "/" in value or ".." in value:
+        raise ValueError(f"invalid robot name {value!r}")
+    return value
+
+
+RobotName = Annotated[str, AfterValidator(check_robot_name)]
 
 
 class _Config(BaseModel):
@@ -95,16 +105,11 @@ class AgentConfig(_Config):
     agent: str = Field(default="scout-1", pattern=ID_PATTERN)
     epoch: int = Field(default_factory=time.time_ns, ge=0)
     """Agent incarnation (DESIGN.md: time.time_ns() at start, never reused)."""
-    robot: str = "laikago"
+    robot: RobotName = "laikago"
     res_m: float = Field(default=DEFAULT_RES_M, gt=0)
     gia_support: Literal["stride", "stance"] = "stride"
     slip: SlipConfig = Field(default_factory=SlipConfig)
     cot: CotConfig = Field(default_factory=CotConfig)
     gia: GiaConfig = Field(default_factory=GiaConfig)
 
-    @field_validator("robot")
-    @classmethod
-    def _robot_name(cls, value: str) -> str:
-        if not value or "/" in value or ".." in value:
-            raise ValueError(f"invalid robot name {value!r}")
-        return value
+

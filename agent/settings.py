@@ -15,6 +15,7 @@ from typing import Annotated, Any, ClassVar, Literal
 from pydantic import Field, field_validator
 from pydantic_settings import NoDecode, SettingsConfigDict
 
+from agent.config import RobotName
 from agent.errors import SettingsError
 from agent.faults import FaultConfig
 from schemas.limits import DEFAULT_RES_M, ID_PATTERN
@@ -32,7 +33,7 @@ class AgentSettings(ProgramSettings):
     # ---- identity and map ---------------------------------------------------------------------
     mission: str = Field(default="mission", pattern=ID_PATTERN)
     agent: str = Field(default="scout-1", pattern=ID_PATTERN)
-    robot: str = "laikago"
+    robot: RobotName = "laikago"
     res_m: float = Field(default=DEFAULT_RES_M, gt=0)
     """Grid resolution (m); must equal the mission's (the fusion server rejects other values)."""
     gia_support: Literal["stride", "stance"] = "stride"
@@ -85,13 +86,6 @@ class AgentSettings(ProgramSettings):
         for endpoint in value:
             if "/" not in endpoint:
                 raise ValueError(f"endpoint {endpoint!r} must look like tcp/HOST:PORT")
-        return value
-
-    @field_validator("robot")
-    @classmethod
-    def _robot_name(cls, value: str) -> str:
-        if not value or "/" in value or ".." in value:
-            raise ValueError(f"invalid robot name {value!r}")
         return value
 
     @field_validator("fault_drop_after_t_s")

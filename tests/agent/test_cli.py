@@ -5,11 +5,9 @@ from __future__ import annotations
 import os
 import queue
 import signal
-import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -25,29 +23,10 @@ from agent.state_store import StateStore
 from agent.synthetic import TrotSpec, trot_frames
 from schemas import codec, keys
 from schemas.messages import AgentStatus, ProprioFrames
-from schemas.zenoh_config import zenoh_config_json
 
 M, A = "m-cli", "scout-3"
 AGENT = [sys.executable, "-m", "agent.cli"]
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-@pytest.fixture
-def endpoint() -> Iterator[str]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    with zenoh.open(zenoh.Config.from_json5(zenoh_config_json("router", listen=[ep]))):
-        yield ep
-
-
-@pytest.fixture
-def client(endpoint: str) -> Iterator[zenoh.Session]:
-    with zenoh.open(zenoh.Config.from_json5(zenoh_config_json("client", connect=[endpoint]))) as s:
-        yield s
 
 
 @pytest.fixture(scope="module")

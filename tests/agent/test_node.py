@@ -4,10 +4,9 @@ from __future__ import annotations
 
 import itertools
 import queue
-import socket
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -23,28 +22,9 @@ from agent.state_store import StateStore
 from schemas import codec, keys
 from schemas.messages import AgentStatus, AppliedList, TileDelta, TileState
 from schemas.tile import TileData
-from schemas.zenoh_config import zenoh_config_json
 
 M, A = "m-node", "scout-7"
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-@pytest.fixture
-def endpoint() -> Iterator[str]:
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    with zenoh.open(zenoh.Config.from_json5(zenoh_config_json("router", listen=[ep]))):
-        yield ep
-
-
-@pytest.fixture
-def client(endpoint: str) -> Iterator[zenoh.Session]:
-    with zenoh.open(zenoh.Config.from_json5(zenoh_config_json("client", connect=[endpoint]))) as s:
-        yield s
 
 
 def settings_for(endpoint: str, **kw: Any) -> AgentSettings:
