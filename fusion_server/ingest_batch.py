@@ -30,7 +30,7 @@ from fusion_server.settings import FusionSettings
 from schemas import codec, keys
 from schemas.errors import WireError
 from schemas.messages import AgentStatus, TileDelta, TileState, _TileBase
-from schemas.tile_batch import TileBatch
+from schemas.tile_batch import DecodeArena, TileBatch
 
 log = logging.getLogger("fusion_server.ingest")
 """The ingest's logger, whichever of its two modules logs."""
@@ -73,6 +73,8 @@ class BatchProcessor:
         self.settings = settings
         self._key_ids: dict[str, KeyIds] = {}
         """Parsed delta keys (a key repeats for every delta of its tile)."""
+        self._arena = DecodeArena()
+        """Where each run of deltas decodes (merged before the next run decodes: see DecodeArena)."""
         self._publish = publish_updates
         self._resync = request_resync
         self._orphans: dict[tuple[str, str], AgentStatus] = {}
@@ -247,7 +249,7 @@ class BatchProcessor:
                 run_keys = [run_keys[j] for j in good]
                 run_payloads = [run_payloads[j] for j in good]
                 ids = [ids[j] for j in good]
-        batch = codec.decode_tile_batch(run_payloads, TileDelta)
+        batch = codec.decode_tile_batch(run_payloads, TileDelta, self._arena)
         counters["deltas_slow_path"] += len(batch.slow)
         for j, err in batch.errors:
             self._reject(run_keys[j], run_payloads[j], err, now, out)

@@ -31,10 +31,20 @@ from schemas.messages import (
     _TileBase,
     prevalidated_context,
 )
-from schemas.tile_batch import Groups, LayerBatch, TileBatch, _assemble, _scan_layers, _shape, decode_tile_batch
+from schemas.tile_batch import (
+    DecodeArena,
+    Groups,
+    LayerBatch,
+    TileBatch,
+    _assemble,
+    _scan_layers,
+    _shape,
+    decode_tile_batch,
+)
 
-__all__ = ["LayerBatch", "TileBatch", "WireError", "decode", "decode_as", "decode_tile_batch", "encode"]
-"""``decode_tile_batch``, ``TileBatch`` and ``LayerBatch`` live in :mod:`schemas.tile_batch`; re-exported."""
+__all__ = ["DecodeArena", "LayerBatch", "TileBatch", "WireError", "decode", "decode_as", "decode_tile_batch", "encode"]
+"""``decode_tile_batch``, ``DecodeArena``, ``TileBatch`` and ``LayerBatch`` live in :mod:`schemas.tile_batch`;
+re-exported."""
 
 M = TypeVar("M", bound=BaseModel)
 

@@ -24,7 +24,7 @@ from schemas import limits
 from schemas.errors import WireError
 from schemas.messages import SlipLayer, StatsLayer, TileDelta, TileState
 
-__all__ = ["LayerBatch", "TileBatch", "decode_tile_batch"]
+__all__ = ["DecodeArena", "LayerBatch", "TileBatch", "decode_tile_batch"]
 
 
 # ---- layer arrays, checked in batches (shared by codec.decode and decode_tile_batch) ---------------
@@ -192,9 +192,9 @@ def _assemble(groups: Groups) -> tuple[dict[str, LayerBatch], set[int]]:
         if not shape.width:
             continue
         flat = list(itertools.chain.from_iterable(itertools.chain.from_iterable(fields)))
-        if set(map(type, flat)) <= {bytes}:
+        try:  # a field with a length but not raw bytes (str, list, map) is caught by the join below
             lens = np.fromiter(map(len, flat), np.int64, len(flat))
-        else:
+        except TypeError:
             lens = np.fromiter((len(x) if type(x) is bytes else -1 for x in flat), np.int64, len(flat))
         lens = lens.reshape(len(rows), shape.width)
         cells = lens[:, shape.k_pos] >> 1
@@ -215,7 +215,12 @@ def _assemble(groups: Groups) -> tuple[dict[str, LayerBatch], set[int]]:
             rows = list(itertools.chain.from_iterable(p[0] for p in parts))
             cells = np.concatenate([p[1] for p in parts])
             columns = [list(itertools.chain.from_iterable(p[2][f] for p in parts)) for f in range(len(parts[0][2]))]
-        arrays, checks = _columns(columns, name == limits.SLIP_LAYER)
+        try:
+            arrays, checks = _columns(columns, name == limits.SLIP_LAYER)
+        except TypeError:  # b"".join takes only bytes-like fields; msgpack unpacks bytes and nothing else such
+            bad.update(rows[j] for j, row_fields in enumerate(zip(*columns, strict=True))
+                       if not all(type(x) is bytes for x in row_fields))
+            continue
         offsets = _offsets(cells)
         k = arrays.pop("k")
         if _cells_ok(k, offsets, checks):
@@ -326,13 +331,13 @@ def _outside(values: Sequence[Any], accepts: Callable[[Any], bool]) -> set[int]:
     return bad_rows | {r for r, value in enumerate(values) if value in bad_values}
 
 
-def _header_doubts(rows: Sequence[tuple[Any, ...]], cls: TileCls) -> set[int]:
-    """Rows whose header the fast path cannot vouch for (the codec will judge them).
+def _header_doubts(rows: Sequence[tuple[Any, ...]], cls: TileCls, cols: Sequence[Sequence[Any]]) -> set[int]:
+    """Rows whose header the fast path cannot vouch for (the codec will judge them); ``cols`` are
+    the rows' columns (``zip(*rows)``).
 
     Relies on the model checking seq and t each on its own (an interval each, whatever the other
     fields): then a batch whose extremes pass, under a header that passes, passes everywhere.
     """
-    cols = list(zip(*rows, strict=True))
     bad: set[int] = set()
     for col, typ in zip(cols, _ROW_TYPES, strict=True):
         if not set(map(type, col)) <= {typ}:
@@ -346,8 +351,9 @@ def _header_doubts(rows: Sequence[tuple[Any, ...]], cls: TileCls) -> set[int]:
     headers = list(zip(cols[_MISSION], cols[_AGENT], cols[_EPOCH], tiles, cols[_RES], cols[_T], cols[_GIA],
                        strict=True))
     verdicts: dict[tuple[Any, ...], bool] = {}
-    for r, header in enumerate(headers):
-        if r in bad or header in verdicts:  # a bad row may hold unhashable values
+    distinct = set(headers) if not bad else (header for r, header in enumerate(headers) if r not in bad)
+    for header in distinct:  # a bad row may hold unhashable values: without bad rows all are exact types
+        if header in verdicts:
             continue
         key = (cls, *header)
         verdict = _HEADER_CACHE.get(key)
@@ -359,14 +365,15 @@ def _header_doubts(rows: Sequence[tuple[Any, ...]], cls: TileCls) -> set[int]:
         verdicts[header] = verdict
     if not all(verdicts.values()):
         bad.update([r for r, header in enumerate(headers) if r not in bad and not verdicts[header]])
-    good = [r for r in range(len(rows)) if r not in bad]
+    good = [r for r in range(len(rows)) if r not in bad] if bad else range(len(rows))
     if not good:
         return bad
     ref = headers[good[0]]
-    seqs = [cols[_SEQ][r] for r in good]
+    seqs = [cols[_SEQ][r] for r in good] if bad else cols[_SEQ]
     if not (_model_accepts(cls, ref, min(seqs), 0.0) and _model_accepts(cls, ref, max(seqs), 0.0)):
         bad.update(good[j] for j in _outside(seqs, lambda s: _model_accepts(cls, ref, s, 0.0)))
-    times = np.fromiter((cols[_TIME][r] for r in good), np.float64, len(good))
+    times = np.fromiter(cols[_TIME] if len(good) == len(rows) else (cols[_TIME][r] for r in good), np.float64,
+                        len(good))
     if not (_model_accepts(cls, ref, 1, float(times.min())) and _model_accepts(cls, ref, 1, float(times.max()))):
         bad.update(good[j] for j in _outside(times.tolist(), lambda t: _model_accepts(cls, ref, 1, t)))
     return bad
@@ -392,19 +399,44 @@ _CHUNK = 256
 still in the CPU cache when joined (decoding 4096 at once costs ~1.5x as much per payload)."""
 
 
-def decode_tile_batch(payloads: Sequence[Any], cls: TileCls = TileDelta) -> TileBatch:
+class DecodeArena:
+    """Reusable memory for the layer arrays of :func:`decode_tile_batch` (arrays decoded with an arena
+    are views of it, valid until its next decode): fresh, the ~9 KB of arrays per delta of a large
+    batch came from the OS at every batch, two page faults per delta, a sixth of the decode."""
+
+    def __init__(self) -> None:
+        self._buffers: dict[tuple[str, str, str], np.ndarray] = {}
+
+    def take(self, name: str, field_name: str, dtype: np.dtype[Any], size: int) -> np.ndarray:
+        """``size`` elements (contents undefined) of the buffer of ``(name, field_name, dtype)``."""
+        key = (name, field_name, dtype.str)
+        buf = self._buffers.get(key)
+        if buf is None or buf.shape[0] < size:  # grows by doubling
+            buf = self._buffers[key] = np.empty(max(size, 0 if buf is None else 2 * buf.shape[0]), dtype)
+        return buf[:size]
+
+
+def decode_tile_batch(payloads: Sequence[Any], cls: TileCls = TileDelta, arena: DecodeArena | None = None
+                      ) -> TileBatch:
     """Decode many ``cls`` payloads into columns. A payload is accepted exactly when
     ``decode_as(payload, cls)`` accepts it, with the same values; else it is listed in ``errors``
-    with the WireError ``decode_as`` raises. Raises nothing for bad input."""
+    with the WireError ``decode_as`` raises. Raises nothing for bad input. With ``arena`` the layer
+    arrays of a batch of more than one chunk live in it (see :class:`DecodeArena`)."""
     if len(payloads) <= _CHUNK:
         return _decode_chunk(payloads, cls)
-    return _concat([_decode_chunk(payloads[i:i + _CHUNK], cls) for i in range(0, len(payloads), _CHUNK)], _CHUNK)
+    return _concat([_decode_chunk(payloads[i:i + _CHUNK], cls) for i in range(0, len(payloads), _CHUNK)], _CHUNK,
+                   arena)
 
 
-def _concat(parts: list[TileBatch], step: int) -> TileBatch:
+def _concat(parts: list[TileBatch], step: int, arena: DecodeArena | None = None) -> TileBatch:
     """Batches of consecutive payload chunks (``step`` payloads each) as one batch."""
     def joined(col: str) -> list[Any]:
         return list(itertools.chain.from_iterable(getattr(part, col) for part in parts))
+
+    def stacked(name: str, f: str, arrays: list[np.ndarray]) -> np.ndarray:
+        if arena is None:
+            return np.concatenate(arrays)
+        return np.concatenate(arrays, out=arena.take(name, f, arrays[0].dtype, sum(a.shape[0] for a in arrays)))
 
     base = np.cumsum([0] + [len(part) for part in parts])
     layers: dict[str, LayerBatch] = {}
@@ -412,8 +444,8 @@ def _concat(parts: list[TileBatch], step: int) -> TileBatch:
         have = [(int(base[c]), part.layers[name]) for c, part in enumerate(parts) if name in part.layers]
         cells = np.concatenate([np.diff(layer.offsets) for _, layer in have])
         layers[name] = LayerBatch(np.concatenate([layer.row + b for b, layer in have]), _offsets(cells),
-                                  np.concatenate([layer.k for _, layer in have]),
-                                  {f: np.concatenate([layer.fields[f] for _, layer in have])
+                                  stacked(name, "k", [layer.k for _, layer in have]),
+                                  {f: stacked(name, f, [layer.fields[f] for _, layer in have])
                                    for f in have[0][1].fields})
     return TileBatch([i + c * step for c, part in enumerate(parts) for i in part.index], joined("mission"),
                      joined("agent"), joined("epoch"), joined("tile"), joined("seq"), joined("t"), joined("res"),
@@ -453,7 +485,8 @@ def _decode_chunk(payloads: Sequence[Any], cls: TileCls) -> TileBatch:
         where.append(i)
         scans.append(scanned)
     keep = list(range(len(rows)))
-    bad = _header_doubts(rows, cls) if rows else set()
+    columns = list(zip(*rows, strict=True))
+    bad = _header_doubts(rows, cls, columns) if rows else set()
     while True:
         if bad:
             doubt += [where[r] for r in bad]
@@ -471,12 +504,16 @@ def _decode_chunk(payloads: Sequence[Any], cls: TileCls) -> TileBatch:
             accepted.append((i, *_row_of(decode_as(payloads[i], cls))))
         except WireError as err:
             errors.append((i, err))
+    if not doubt:  # every payload took the fast path: the header's columns are the batch's
+        cols: list[Any] = [list(col) for col in columns] or [[] for _ in _ROW_FIELDS]
+        return TileBatch(where, cols[_MISSION], cols[_AGENT], cols[_EPOCH], cols[_TILE], cols[_SEQ], cols[_TIME],
+                         cols[_RES], cols[_GIA], layers, errors, [])
     entries = [(where[r], rows[r], scans[r]) for r in keep]
     if accepted:  # in payload order; the codec vouches for these, the checks only pass again
         entries = sorted(entries + accepted, key=operator.itemgetter(0))
         layers, bad_kept = _assemble(_group([e[2] for e in entries]))
         if bad_kept:
             raise AssertionError(f"decode_tile_batch disagrees with decode_as on payloads {sorted(bad_kept)}")
-    cols: list[Any] = [list(col) for col in zip(*(e[1] for e in entries), strict=True)] or [[] for _ in _ROW_FIELDS]
+    cols = [list(col) for col in zip(*(e[1] for e in entries), strict=True)] or [[] for _ in _ROW_FIELDS]
     return TileBatch([e[0] for e in entries], cols[_MISSION], cols[_AGENT], cols[_EPOCH], cols[_TILE], cols[_SEQ],
                      cols[_TIME], cols[_RES], cols[_GIA], layers, errors, sorted(doubt))

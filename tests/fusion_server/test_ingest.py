@@ -373,3 +373,41 @@ def test_the_fast_path_takes_well_formed_deltas() -> None:
     ingest, registry, _ = ingest_alone()
     ingest.process([("delta", KEY, codec.encode(good_delta(s))) for s in (1, 2, 3)])
     assert registry.counters["deltas_applied"] == 3 and registry.counters["deltas_slow_path"] == 0
+
+
+def test_batches_of_many_chunks_merge_like_one_delta_at_a_time() -> None:
+    """Runs larger than one decode chunk go through the ingest's DecodeArena, which the next run
+    reuses: each run must be merged from its own values before the arena is overwritten."""
+    from fusion_server.fused_map import MissionMap
+
+    rng = np.random.default_rng(5)
+    seqs: dict[tuple[str, tuple[int, int]], int] = {}
+    items, deltas = [], []
+    for i in range(1200):
+        agent, tile = "ab"[i % 2], ((i // 2) % 3, 0)
+        seq = seqs[(agent, tile)] = seqs.get((agent, tile), 0) + 1
+        k = np.sort(rng.choice(1024, 8, replace=False)).astype("<u2")
+        mean = rng.normal(size=8)
+        stats = CellStats(n=rng.integers(1, 4, 8), mean=mean, m2=rng.random(8), min=mean - 1.0, max=mean + 1.0)
+        d = TileDelta(mission="m", agent=agent, epoch=11, tile=tile, res=RES, seq=seq, t=float(seq),
+                      layers={"elevation": StatsLayer.from_cellstats(k, stats)},
+                      slip=SlipLayer(k=k, footholds=rng.integers(0, 3, 8).astype("<u4"),
+                                     events=rng.integers(0, 2, 8).astype("<u4")))
+        deltas.append(d)
+        items.append(("delta", keys.delta("m", agent, *tile), codec.encode(d)))
+    ingest, registry, _ = ingest_alone()
+    assert [ingest.process(items[i:i + 600]).applied for i in (0, 600)] == [600, 600]
+    mm = MissionMap("m", RES, "stride")
+    for d in deltas:
+        mm.apply_delta(d)
+    for tile in ((0, 0), (1, 0), (2, 0)):
+        got, ref = registry.missions["m"].fused_tile(*tile), mm.fused_tile(*tile)
+        assert got is not None and ref is not None
+        np.testing.assert_array_equal(got.footholds, ref.footholds)
+        np.testing.assert_array_equal(got.events, ref.events)
+        for layer, stats in ref.stats.items():
+            np.testing.assert_array_equal(got.stats[layer].n, stats.n)
+            np.testing.assert_allclose(got.stats[layer].mean, stats.mean, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(got.stats[layer].m2, stats.m2, rtol=1e-9, atol=1e-12)
+            np.testing.assert_array_equal(got.stats[layer].min, stats.min)
+            np.testing.assert_array_equal(got.stats[layer].max, stats.max)

@@ -60,9 +60,10 @@ def reference(payload: Any, cls: TileCls) -> Any:
         return err
 
 
-def assert_agrees(payloads: list[Any], cls: TileCls = TileDelta) -> codec.TileBatch:
+def assert_agrees(payloads: list[Any], cls: TileCls = TileDelta, arena: codec.DecodeArena | None = None
+                  ) -> codec.TileBatch:
     """The batch decides every payload as decode_as does, with the same values or the same error."""
-    batch = codec.decode_tile_batch(payloads, cls)
+    batch = codec.decode_tile_batch(payloads, cls, arena)
     errors = dict(batch.errors)
     assert batch.index == sorted(batch.index)
     assert set(batch.index).isdisjoint(errors) and set(batch.index) | set(errors) == set(range(len(payloads)))
@@ -199,6 +200,27 @@ def test_many_chunks_keep_payload_order_and_errors() -> None:
     batch = assert_agrees(payloads)
     assert [i for i, _ in batch.errors] == [i for i in range(700) if i % 97 == 0]
     assert len(batch.layers["giam"].k) == 2 * len(batch)
+
+
+def test_an_arena_holds_the_columns_of_many_chunks_and_is_reused() -> None:
+    def run(base: int) -> list[Any]:
+        out: list[Any] = []
+        for i in range(600):
+            layers = {"giam": stats_layer([i % 1000, 1010], base + i), "cot": stats_layer([(base + i) % 1000], i)}
+            body = body_of(make_delta(seq=base + i + 1, tile=(i % 5, 0), layers=layers))
+            if i % 101 == 0:
+                body["layers"]["cot"]["n"] = np.array([0], "<u4").tobytes()
+            out.append(pack(body))
+        return out
+
+    arena = codec.DecodeArena()
+    first = assert_agrees(run(0), arena=arena)
+    mean = first.layers["giam"].fields["mean"]
+    assert np.shares_memory(mean, arena.take("giam", "mean", mean.dtype, 1))
+    assert [i for i, _ in first.errors] == [i for i in range(600) if i % 101 == 0]
+    second = assert_agrees(run(1000), arena=arena)  # the same buffers again, now with the new values
+    assert np.shares_memory(second.layers["giam"].fields["mean"], mean)
+    assert second.seq[:2] == [1002, 1003]
 
 
 def test_subset_keeps_rows_and_their_cells() -> None:
