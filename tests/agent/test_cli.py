@@ -10,7 +10,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 import zenoh
 
@@ -23,6 +22,7 @@ from agent.state_store import StateStore
 from agent.synthetic import TrotSpec, trot_frames
 from schemas import codec, keys
 from schemas.messages import AgentStatus, ProprioFrames
+from schemas.testing import assert_tile_close
 
 M, A = "m-cli", "scout-3"
 AGENT = [sys.executable, "-m", "agent.cli"]
@@ -74,19 +74,9 @@ def footholds(grid: LocalGrid) -> int:
 def assert_same_contents(a: LocalGrid, b: LocalGrid) -> None:
     assert a.tiles() == b.tiles() and a.tiles()
     for tile in a.tiles():
-        ta, tb = a.tile_data(*tile), b.tile_data(*tile)
-        assert ta is not None and tb is not None
-        for name in ta.stats:
-            # counts and extremes exactly; means and m2 to DESIGN.md's tolerance, since when the
-            # wall-clock publish period splits published from pending changes the merge order
-            for stat in ("n", "min", "max"):
-                same = np.array_equal(getattr(ta.stats[name], stat), getattr(tb.stats[name], stat))
-                assert same, (tile, name, stat)
-            for stat in ("mean", "m2"):
-                close = np.allclose(getattr(ta.stats[name], stat), getattr(tb.stats[name], stat),
-                                    rtol=1e-9, atol=1e-12)
-                assert close, (tile, name, stat)
-        assert np.array_equal(ta.footholds, tb.footholds) and np.array_equal(ta.events, tb.events)
+        # means and m2 to DESIGN.md's tolerance: when the wall-clock publish period splits published
+        # from pending changes the merge order
+        assert_tile_close(a.tile_data(*tile), b.tile_data(*tile), where=str(tile))
 
 
 # ---- argument handling ---------------------------------------------------------------------------

@@ -13,6 +13,7 @@ from fusion_server.fused_map import ApplyResult, MissionMap, columns_of
 from schemas.cellstats import CellStats
 from schemas.limits import STATS_LAYERS
 from schemas.messages import AgentStatus, Pose, SlipLayer, StatsLayer, TileDelta, TileState, Twist
+from schemas.testing import assert_tile_close
 from schemas.tile import TileData
 
 RES = 0.25
@@ -61,16 +62,7 @@ def merged(deltas: list[TileDelta]) -> TileData:
 
 def assert_tile_equal(got: TileData | None, want: TileData) -> None:
     """The invariant's tolerances: counts exact, mean/m2 to 1e-9 relative or 1e-12 absolute."""
-    assert got is not None
-    np.testing.assert_array_equal(got.footholds, want.footholds)
-    np.testing.assert_array_equal(got.events, want.events)
-    for name in STATS_LAYERS:
-        g, w = got.stats[name], want.stats[name]
-        np.testing.assert_array_equal(g.n, w.n, err_msg=name)
-        np.testing.assert_allclose(g.mean, w.mean, rtol=1e-9, atol=1e-12, err_msg=name)
-        np.testing.assert_allclose(g.m2, w.m2, rtol=1e-9, atol=1e-12, err_msg=name)
-        np.testing.assert_array_equal(g.min, w.min, err_msg=name)
-        np.testing.assert_array_equal(g.max, w.max, err_msg=name)
+    assert_tile_close(got, want)
 
 
 def status(agent: str, epoch: int, digest: list[tuple[int, int, int]],

@@ -24,6 +24,7 @@ from fusion_server.settings import FusionSettings
 from schemas import codec, keys
 from schemas.cellstats import CellStats
 from schemas.messages import AgentStatus, Pose, SlipLayer, StatsLayer, TileDelta, TileState, Twist
+from schemas.testing import assert_tile_close
 from schemas.zenoh_config import zenoh_config_json
 
 RES = 0.25
@@ -402,12 +403,4 @@ def test_batches_of_many_chunks_merge_like_one_delta_at_a_time() -> None:
         mm.apply_delta(d)
     for tile in ((0, 0), (1, 0), (2, 0)):
         got, ref = registry.missions["m"].fused_tile(*tile), mm.fused_tile(*tile)
-        assert got is not None and ref is not None
-        np.testing.assert_array_equal(got.footholds, ref.footholds)
-        np.testing.assert_array_equal(got.events, ref.events)
-        for layer, stats in ref.stats.items():
-            np.testing.assert_array_equal(got.stats[layer].n, stats.n)
-            np.testing.assert_allclose(got.stats[layer].mean, stats.mean, rtol=1e-9, atol=1e-12)
-            np.testing.assert_allclose(got.stats[layer].m2, stats.m2, rtol=1e-9, atol=1e-12)
-            np.testing.assert_array_equal(got.stats[layer].min, stats.min)
-            np.testing.assert_array_equal(got.stats[layer].max, stats.max)
+        assert_tile_close(got, ref, where=str(tile))

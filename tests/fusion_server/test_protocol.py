@@ -22,6 +22,7 @@ from fusion_server.settings import FusionSettings
 from schemas import codec, keys
 from schemas.limits import STATS_LAYERS
 from schemas.messages import AppliedList, TileState
+from schemas.testing import assert_tile_close
 from schemas.tile import TileData
 from schemas.zenoh_config import zenoh_config_json
 
@@ -66,14 +67,7 @@ def assert_fused_equals(service: FusionService, want: dict[tuple[int, int], Tile
         assert mm.tiles() == sorted(want)
         got = {tile: mm.fused_tile(*tile) for tile in want}
     for tile, data in want.items():
-        g = got[tile]
-        assert g is not None
-        np.testing.assert_array_equal(g.footholds, data.footholds)
-        np.testing.assert_array_equal(g.events, data.events)
-        for name in STATS_LAYERS:
-            np.testing.assert_array_equal(g.stats[name].n, data.stats[name].n)
-            np.testing.assert_allclose(g.stats[name].mean, data.stats[name].mean, rtol=1e-9, atol=1e-12)
-            np.testing.assert_allclose(g.stats[name].m2, data.stats[name].m2, rtol=1e-9, atol=1e-12)
+        assert_tile_close(got[tile], data, extremes=False, where=str(tile))
 
 
 @pytest.fixture

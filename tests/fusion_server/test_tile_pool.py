@@ -11,6 +11,7 @@ from fusion_server.tile_pool import TilePool, overwrite
 from schemas.cellstats import CellStats
 from schemas.geometry import CELLS_PER_TILE
 from schemas.limits import SLIP_LAYER, STATS_LAYERS
+from schemas.testing import assert_tile_close
 from schemas.tile import TileData
 
 
@@ -30,15 +31,7 @@ def random_tile(rng: np.random.Generator, cells: int) -> tuple[np.ndarray, TileD
 
 
 def assert_same(got: TileData, want: TileData) -> None:
-    np.testing.assert_array_equal(got.footholds, want.footholds)
-    np.testing.assert_array_equal(got.events, want.events)
-    for name in STATS_LAYERS:
-        g, w = got.stats[name], want.stats[name]
-        np.testing.assert_array_equal(g.n, w.n, err_msg=name)
-        np.testing.assert_allclose(g.mean, w.mean, rtol=1e-9, atol=1e-12, err_msg=name)
-        np.testing.assert_allclose(g.m2, w.m2, rtol=1e-9, atol=1e-12, err_msg=name)
-        np.testing.assert_array_equal(g.min, w.min, err_msg=name)
-        np.testing.assert_array_equal(g.max, w.max, err_msg=name)
+    assert_tile_close(got, want)
 
 
 def test_views_stay_bound_to_their_rows_when_the_pool_grows() -> None:

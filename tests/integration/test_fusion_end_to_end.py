@@ -20,7 +20,6 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import httpx
-import numpy as np
 import pytest
 import zenoh
 
@@ -33,8 +32,8 @@ from fusion_server.service import FusionService
 from fusion_server.settings import FusionSettings
 from fusion_server.store import Store
 from schemas import codec, keys
-from schemas.limits import STATS_LAYERS
 from schemas.messages import AppliedList, TileState
+from schemas.testing import assert_tile_close
 from schemas.tile import TileData
 from schemas.zenoh_config import zenoh_config_json
 
@@ -115,17 +114,7 @@ def assert_tiles_equal(got: dict[tuple[int, int], TileData], want: dict[tuple[in
     """DESIGN.md's invariant: n, footholds, events exactly; mean and m2 to 1e-9 rel / 1e-12 abs."""
     assert sorted(got) == sorted(want) and want
     for tile, w in want.items():
-        g = got[tile]
-        np.testing.assert_array_equal(g.footholds, w.footholds, err_msg=str(tile))
-        np.testing.assert_array_equal(g.events, w.events, err_msg=str(tile))
-        for name in STATS_LAYERS:
-            np.testing.assert_array_equal(g.stats[name].n, w.stats[name].n, err_msg=f"{tile} {name}")
-            for stat in ("mean", "m2"):
-                np.testing.assert_allclose(getattr(g.stats[name], stat), getattr(w.stats[name], stat),
-                                           rtol=1e-9, atol=1e-12, err_msg=f"{tile} {name} {stat}")
-            known = w.stats[name].n > 0
-            np.testing.assert_array_equal(g.stats[name].min[known], w.stats[name].min[known])
-            np.testing.assert_array_equal(g.stats[name].max[known], w.stats[name].max[known])
+        assert_tile_close(got[tile], w, where=str(tile))
 
 
 def fused_by_query(endpoint: str) -> dict[tuple[int, int], TileData]:

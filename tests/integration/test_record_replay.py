@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from agent.grid import LocalGrid
+from schemas.testing import assert_tile_close
 
 BIN = Path(sys.executable).parent
 
@@ -37,14 +38,9 @@ def test_replayed_log_gives_the_live_grid(tmp_path: Path) -> None:
     assert live.tiles() == again.tiles() and live.tiles()
     footholds = 0
     for tile in live.tiles():
-        a, b = live.tile_data(*tile), again.tile_data(*tile)
-        assert a is not None and b is not None
-        for name, stats in a.stats.items():
-            other = b.stats[name]
-            assert np.array_equal(stats.n, other.n), (tile, name)
-            np.testing.assert_allclose(stats.mean, other.mean, rtol=1e-9, atol=1e-12)
-            np.testing.assert_allclose(stats.m2, other.m2, rtol=1e-9, atol=1e-12)
-        assert np.array_equal(a.footholds, b.footholds) and np.array_equal(a.events, b.events)
+        a = live.tile_data(*tile)
+        assert_tile_close(again.tile_data(*tile), a, where=str(tile))
+        assert a is not None
         footholds += int(a.footholds.sum())
     assert footholds >= 20  # the scout really walked: several footholds per foot
     for layer in ("elevation", "cot", "giim", "giam"):

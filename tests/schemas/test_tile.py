@@ -12,6 +12,7 @@ from schemas.cellstats import CellStats
 from schemas.geometry import CELLS_PER_TILE
 from schemas.limits import STATS_LAYERS
 from schemas.messages import TileDelta, TileState
+from schemas.testing import assert_tile_close
 from schemas.tile import TileData
 
 
@@ -34,15 +35,7 @@ def to_message(tile: TileData, cls: type[TileDelta] | type[TileState] = TileDelt
 
 
 def assert_tiles_close(a: TileData, b: TileData) -> None:
-    for name in STATS_LAYERS:
-        sa, sb = a.stats[name], b.stats[name]
-        np.testing.assert_array_equal(sa.n, sb.n, err_msg=name)
-        np.testing.assert_allclose(sa.mean, sb.mean, rtol=1e-9, atol=1e-12, err_msg=name)
-        np.testing.assert_allclose(sa.m2, sb.m2, rtol=1e-9, atol=1e-12, err_msg=name)
-        np.testing.assert_array_equal(sa.min, sb.min, err_msg=name)
-        np.testing.assert_array_equal(sa.max, sb.max, err_msg=name)
-    np.testing.assert_array_equal(a.footholds, b.footholds)
-    np.testing.assert_array_equal(a.events, b.events)
+    assert_tile_close(a, b)
 
 
 @settings(max_examples=40, deadline=None)
