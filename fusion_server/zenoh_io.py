@@ -19,7 +19,7 @@ import logging
 import queue
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Literal
 
 import zenoh
@@ -244,55 +244,60 @@ class ZenohIO:
 
     def _on_applied(self, query: zenoh.Query) -> None:
         """``fused/applied/<agent>`` → AppliedList; an unknown agent or mission gets an empty list."""
-        try:
-            self.registry.counters["queries_applied"] += 1
-            selector = str(query.key_expr)
-            replies: list[tuple[str, bytes]] = []
-            try:
-                parsed = keys.parse(selector)
-            except keys.KeyExprError:
-                parsed = None
-            with self.registry.lock:
-                if parsed is not None and parsed.kind == "fused_applied" and parsed.agent is not None:
-                    mm = self.registry.mission(parsed.mission)
-                    applied = mm.applied(parsed.agent) if mm is not None else []
-                    replies.append((selector, codec.encode(AppliedList(applied=applied))))
-                else:
-                    query_ke = zenoh.KeyExpr(selector)
-                    for mm in self._missions_matching(query_ke, "applied"):
-                        for agent in sorted(mm.agents):
-                            key = keys.fused_applied(mm.mission, agent)
-                            if query_ke.intersects(self._ke(key)):
-                                replies.append((key, codec.encode(AppliedList(applied=mm.applied(agent)))))
-            for key, payload in replies:
-                query.reply(key, payload)
-        except Exception:
-            self.registry.counters["query_errors"] += 1
-            log.exception("applied query %s failed", query.key_expr)
-        finally:
-            query.drop()
+        self._answer(query, "applied", self._applied_replies)
 
     def _on_tiles(self, query: zenoh.Query) -> None:
         """``fused/tile/<tx>/<ty>`` (or a wildcard) → fused TileState per tile (agent "fused", epoch 0,
         seq = the tile's version)."""
+        self._answer(query, "tiles", self._tile_replies)
+
+    def _answer(self, query: zenoh.Query, what: str,
+                replies_of: Callable[[str], list[tuple[str, bytes]]]) -> None:
+        """Count, compute the replies (a failure is counted and logged, never raised into Zenoh's
+        thread), send them, and always drop the query (the get completes only then)."""
         try:
-            self.registry.counters["queries_tiles"] += 1
-            selector = str(query.key_expr)
-            query_ke = zenoh.KeyExpr(selector)
-            found: list[tuple[str, TileStateArgs]] = []
-            with self.registry.lock:
-                for mm in self._missions_matching(query_ke, "tile"):
-                    for tx, ty in mm.tiles():
-                        key = keys.fused_tile(mm.mission, tx, ty)
-                        tile = mm.fused_tile(tx, ty) if query_ke.intersects(self._ke(key)) else None
-                        if tile is not None:
-                            found.append((key, (mm.mission, tx, ty, mm.res_m, mm.tile_version(tx, ty),
-                                                mm.tile_t(tx, ty), mm.gia_support, tile)))
-            replies = [(key, codec.encode(fused_state(*args))) for key, args in found]
-            for key, payload in replies:
+            self.registry.counters[f"queries_{what}"] += 1
+            for key, payload in replies_of(str(query.key_expr)):
                 query.reply(key, payload)
         except Exception:
             self.registry.counters["query_errors"] += 1
-            log.exception("fused tile query %s failed", query.key_expr)
+            log.exception("%s query %s failed", what, query.key_expr)
         finally:
             query.drop()
+
+    def _applied_replies(self, selector: str) -> list[tuple[str, bytes]]:
+        """AppliedList replies: one for a concrete ``fused/applied/<agent>`` key, one per known agent
+        matching a wildcard."""
+        replies: list[tuple[str, bytes]] = []
+        try:
+            parsed = keys.parse(selector)
+        except keys.KeyExprError:
+            parsed = None
+        with self.registry.lock:
+            if parsed is not None and parsed.kind == "fused_applied" and parsed.agent is not None:
+                mm = self.registry.mission(parsed.mission)
+                applied = mm.applied(parsed.agent) if mm is not None else []
+                replies.append((selector, codec.encode(AppliedList(applied=applied))))
+            else:
+                query_ke = zenoh.KeyExpr(selector)
+                for mm in self._missions_matching(query_ke, "applied"):
+                    for agent in sorted(mm.agents):
+                        key = keys.fused_applied(mm.mission, agent)
+                        if query_ke.intersects(self._ke(key)):
+                            replies.append((key, codec.encode(AppliedList(applied=mm.applied(agent)))))
+        return replies
+
+    def _tile_replies(self, selector: str) -> list[tuple[str, bytes]]:
+        """Fused TileState replies of every tile matching the selector (read under the lock, encoded
+        after it)."""
+        query_ke = zenoh.KeyExpr(selector)
+        found: list[tuple[str, TileStateArgs]] = []
+        with self.registry.lock:
+            for mm in self._missions_matching(query_ke, "tile"):
+                for tx, ty in mm.tiles():
+                    key = keys.fused_tile(mm.mission, tx, ty)
+                    tile = mm.fused_tile(tx, ty) if query_ke.intersects(self._ke(key)) else None
+                    if tile is not None:
+                        found.append((key, (mm.mission, tx, ty, mm.res_m, mm.tile_version(tx, ty),
+                                            mm.tile_t(tx, ty), mm.gia_support, tile)))
+        return [(key, codec.encode(fused_state(*args))) for key, args in found]
