@@ -128,11 +128,19 @@ def cmd_demo(args: argparse.Namespace) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     handler = {"run": cmd_run, "bench": cmd_bench, "demo": cmd_demo}[args.command]
+    from agent.errors import AgentError
+    from schemas.settings import SettingsFileError
+
     try:
         return handler(args)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
+    except (AgentError, SettingsFileError, ValueError) as err:  # also raised inside a scout process
+        hint = " (is a fusion server or router running there? --no-publish runs offline)" \
+            if "connect" in str(err) else ""
+        print(f"sim-fleet {args.command}: {err}{hint}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
