@@ -13,7 +13,7 @@ from typing import Annotated
 
 from fastapi import Depends, Path, Request
 
-from fusion_server.api_models import MAX_ABS_COORD_M
+from fusion_server.api_models import MAX_ABS_COORD_M, ErrorBody
 from fusion_server.errors import NotFoundError, RequestError
 from fusion_server.fused_map import MissionMap
 from fusion_server.paths import Prior, mission_prior
@@ -21,6 +21,9 @@ from fusion_server.registry import Registry
 from schemas.limits import ID_PATTERN
 from schemas.raster import Bbox, GetTile
 from schemas.tile import TileData
+
+ERRORS: dict[int | str, dict[str, object]] = {404: {"model": ErrorBody}, 422: {"model": ErrorBody}}
+"""The error responses every resource documents in OpenAPI (one body shape, see http_errors)."""
 
 
 def get_registry(request: Request) -> Registry:

@@ -7,14 +7,13 @@ from typing import Annotated
 
 from fastapi import APIRouter, Path, Query
 
-from fusion_server.api_models import MAX_TRAIL_POINTS, AgentList, AgentView, ErrorBody
+from fusion_server.api_models import MAX_TRAIL_POINTS, AgentList, AgentView
 from fusion_server.errors import NotFoundError
 from fusion_server.fused_map import AgentInfo
-from fusion_server.routers import MissionDep, RegistryDep
+from fusion_server.routers import ERRORS, MissionDep, RegistryDep
 from schemas.limits import ID_PATTERN
 
 router = APIRouter(prefix="/api/v1/missions/{m}/agents", tags=["agents"])
-ERRORS: dict[int | str, dict[str, object]] = {404: {"model": ErrorBody}, 422: {"model": ErrorBody}}
 TrailMax = Annotated[int, Query(ge=0, le=MAX_TRAIL_POINTS, description="newest trail points returned")]
 
 

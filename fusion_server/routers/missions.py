@@ -16,7 +16,6 @@ from fusion_server.api_models import (
     MAX_RASTER_CELLS,
     MAX_SMOOTH_CELLS,
     CellInfo,
-    ErrorBody,
     LayerInfo,
     MissionList,
     MissionMeta,
@@ -28,14 +27,13 @@ from fusion_server.api_models import (
 from fusion_server.errors import NotFoundError, RequestError
 from fusion_server.fused_map import MissionMap
 from fusion_server.registry import Registry
-from fusion_server.routers import MissionDep, RegistryDep, parse_bbox, tile_getter
+from fusion_server.routers import ERRORS, MissionDep, RegistryDep, parse_bbox, tile_getter
 from schemas.cellstats import CELLSTATS_STATS, SLIP_STATS
 from schemas.geometry import TILE_CELLS, cell_of_position, flat_index, tile_of_cell
 from schemas.limits import LAYER_UNITS, LAYERS, SLIP_LAYER, STATS_LAYERS
 from schemas.raster import Raster, rasterize
 
 router = APIRouter(prefix="/api/v1/missions", tags=["missions"])
-ERRORS: dict[int | str, dict[str, object]] = {404: {"model": ErrorBody}, 422: {"model": ErrorBody}}
 
 
 def _stats_of(layer: str) -> tuple[str, ...]:

@@ -10,7 +10,6 @@ from fusion_server.api_models import (
     MAX_PATH_POINTS,
     CompareRequest,
     CompareResponse,
-    ErrorBody,
     EvaluateRequest,
     Evaluation,
     PlanRequest,
@@ -18,10 +17,9 @@ from fusion_server.api_models import (
     RankedEvaluation,
 )
 from fusion_server.errors import RequestError
-from fusion_server.routers import MissionDep, RegistryDep, prior_of, tile_getter
+from fusion_server.routers import ERRORS, MissionDep, RegistryDep, prior_of, tile_getter
 
 router = APIRouter(prefix="/api/v1/missions/{m}/paths", tags=["paths"])
-ERRORS: dict[int | str, dict[str, object]] = {404: {"model": ErrorBody}, 422: {"model": ErrorBody}}
 
 
 def _model(ev: paths.Evaluation) -> Evaluation:

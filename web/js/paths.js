@@ -3,6 +3,7 @@
 // planner for a route between two clicked points (paths/plan). Weights and width apply to all three.
 
 import * as api from "./api.js";
+import { swatchToggle } from "./dom.js";
 import { fmt, pct } from "./format.js";
 import { emit, state } from "./state.js";
 
@@ -255,18 +256,11 @@ export function renderPaths() {
   list.replaceChildren();
   state.paths.forEach((p, i) => {
     const li = document.createElement("li");
-    const id = `path-visible-${i}`;
-    const box = document.createElement("input");
-    Object.assign(box, { type: "checkbox", id, checked: p.visible });
-    box.dataset.testid = `path-visible-${p.name}`;
-    box.addEventListener("change", () => { p.visible = box.checked; emit("paths"); });
-    const label = document.createElement("label");
-    label.htmlFor = id;
-    label.className = "check";
-    const sw = document.createElement("span");
-    sw.className = "swatch";
-    sw.style.background = p.color;
-    label.append(sw, document.createTextNode(p.planned ? `${p.name} (planned)` : p.name));
+    const [box, label] = swatchToggle({
+      id: `path-visible-${i}`, testid: `path-visible-${p.name}`, checked: p.visible, color: p.color,
+      text: p.planned ? `${p.name} (planned)` : p.name,
+      onToggle: (checked) => { p.visible = checked; emit("paths"); },
+    });
     const meta = document.createElement("span");
     meta.className = "meta";
     meta.textContent = p.rank ? `#${p.rank}` : "";

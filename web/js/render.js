@@ -155,6 +155,20 @@ function polyline(ctx, points) {
   });
 }
 
+/** Stroke the current path twice: a dark casing under a coloured line, readable on any colour map. */
+function outlinedStroke(ctx, color, width, casing, casingWidth, { dash = [], alpha = 1 } = {}) {
+  ctx.strokeStyle = casing;
+  ctx.lineWidth = casingWidth;
+  ctx.stroke();
+  ctx.strokeStyle = color;
+  ctx.lineWidth = width;
+  ctx.globalAlpha = alpha;
+  ctx.setLineDash(dash);
+  ctx.stroke();
+  ctx.setLineDash([]);
+  ctx.globalAlpha = 1;
+}
+
 function drawPaths(ctx) {
   ctx.lineJoin = "round";
   ctx.lineCap = "round";
@@ -168,14 +182,7 @@ function drawPaths(ctx) {
     ctx.stroke();
     ctx.globalAlpha = 1;
     polyline(ctx, p.points);
-    ctx.strokeStyle = "rgba(0,0,0,0.7)";
-    ctx.lineWidth = 5;
-    ctx.stroke();
-    ctx.strokeStyle = p.color;
-    ctx.lineWidth = 2.5;
-    ctx.setLineDash(p.planned ? [8, 5] : []);
-    ctx.stroke();
-    ctx.setLineDash([]);
+    outlinedStroke(ctx, p.color, 2.5, "rgba(0,0,0,0.7)", 5, { dash: p.planned ? [8, 5] : [] });
     const [ex, ey] = toScreen(...p.points[p.points.length - 1]);
     const [bx, by] = toScreen(...p.points[0]);
     marker(ctx, bx, by, p.color, "");
@@ -234,14 +241,7 @@ function drawScouts(ctx) {
     if (!s.visible) continue;
     if (s.trail.length > 1) {
       polyline(ctx, s.trail);
-      ctx.strokeStyle = "rgba(0,0,0,0.55)";
-      ctx.lineWidth = 4;
-      ctx.stroke();
-      ctx.strokeStyle = s.color;
-      ctx.lineWidth = 2;
-      ctx.globalAlpha = 0.9;
-      ctx.stroke();
-      ctx.globalAlpha = 1;
+      outlinedStroke(ctx, s.color, 2, "rgba(0,0,0,0.55)", 4, { alpha: 0.9 });
     }
     if (!s.pose) continue;
     const [sx, sy] = toScreen(s.pose.p[0], s.pose.p[1]);

@@ -2,6 +2,7 @@
 // stable colour per scout and a visibility toggle each.
 
 import * as api from "./api.js";
+import { swatchToggle } from "./dom.js";
 import { fmt } from "./format.js";
 import { emit, state } from "./state.js";
 
@@ -122,19 +123,10 @@ export function renderList() {
     const s = state.scouts.get(name);
     const li = document.createElement("li");
     const id = `scout-toggle-${name}`;
-    const box = document.createElement("input");
-    box.type = "checkbox";
-    box.id = id;
-    box.checked = s.visible;
-    box.dataset.testid = id;
-    box.addEventListener("change", () => { s.visible = box.checked; emit("scouts"); });
-    const label = document.createElement("label");
-    label.htmlFor = id;
-    label.className = "check";
-    const sw = document.createElement("span");
-    sw.className = "swatch";
-    sw.style.background = s.color;
-    label.append(sw, document.createTextNode(name));
+    const [box, label] = swatchToggle({
+      id, testid: id, checked: s.visible, color: s.color, text: name,
+      onToggle: (checked) => { s.visible = checked; emit("scouts"); },
+    });
     const meta = document.createElement("span");
     meta.dataset.testid = `scout-meta-${name}`;
     const { status, text } = rowMeta(s);
