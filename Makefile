@@ -20,7 +20,7 @@ test: $(STAMP)
 
 lint: $(STAMP)  ## ruff, then mypy (schemas strict, see pyproject.toml)
 	$(BIN)/ruff check .
-	$(BIN)/mypy schemas agent fusion_server sim_fleet
+	$(BIN)/mypy schemas agent fusion_server sim_fleet deploy
 
 bench: $(STAMP)
 	$(BIN)/python bench/agent_frames.py

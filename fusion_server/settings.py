@@ -57,6 +57,8 @@ class FusionSettings(ProgramSettings, MapParams):
     # ---- HTTP and storage -----------------------------------------------------------------------
     http: str = Field(default="127.0.0.1:8000", description="host:port of the REST/WebSocket server")
     db: Path = Field(default=Path("./scoutmap.sqlite"), description="SQLite file (WAL)")
+    # ---- security (docs/design.md "Security"; off without ``auth``) -----------------------------
+    auth: Path | None = Field(default=None, description="security file (TOML): Zenoh users, REST tokens")
     # ---- ingest ---------------------------------------------------------------------------------
     ingest_queue: int = Field(default=65536, ge=16, description="bounded ingest queue (messages); full = drop")
     ingest_batch: int = Field(default=4096, ge=1, description="most messages merged in one batch")

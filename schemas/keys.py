@@ -90,6 +90,11 @@ def fused_applied(mission: str, agent: str) -> str:
     return f"{ROOT}/{check_id(mission, 'mission')}/fused/applied/{check_id(agent, 'agent')}"
 
 
+def fused_task(mission: str, agent: str) -> str:
+    """Queryable of one scout's exploration task (docs/design.md "Team exploration")."""
+    return f"{ROOT}/{check_id(mission, 'mission')}/fused/task/{check_id(agent, 'agent')}"
+
+
 def fused_updates(mission: str) -> str:
     return f"{ROOT}/{check_id(mission, 'mission')}/fused/updates"
 
@@ -116,12 +121,16 @@ def all_fused_applied(mission: str = "*") -> str:
     return f"{ROOT}/{_mission_or_wildcard(mission)}/fused/applied/*"
 
 
+def all_fused_tasks(mission: str = "*") -> str:
+    return f"{ROOT}/{_mission_or_wildcard(mission)}/fused/task/*"
+
+
 # ---- parsing --------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class ParsedKey:
     """What a key names: ``kind`` is ``delta``, ``state``, ``status``, ``proprio``, ``token``,
-    ``fused_tile``, ``fused_applied`` or ``fused_updates``."""
+    ``fused_tile``, ``fused_applied``, ``fused_updates`` or ``fused_task``."""
 
     kind: str
     mission: str
@@ -138,6 +147,7 @@ _PATTERNS: list[tuple[str, re.Pattern[str]]] = [
     ("fused_tile", re.compile(rf"^{ROOT}/{_SEG}/fused/tile/{_INT}/{_INT}$")),
     ("fused_applied", re.compile(rf"^{ROOT}/{_SEG}/fused/applied/{_SEG}$")),
     ("fused_updates", re.compile(rf"^{ROOT}/{_SEG}/fused/updates$")),
+    ("fused_task", re.compile(rf"^{ROOT}/{_SEG}/fused/task/{_SEG}$")),
 ]
 
 
@@ -150,7 +160,7 @@ def parse(key: str) -> ParsedKey:
         groups = m.groups()
         if kind in ("delta", "state"):
             return ParsedKey(kind, groups[0], groups[1], _parsed_tile(key, groups[2], groups[3]))
-        if kind in ("status", "proprio", "token", "fused_applied"):
+        if kind in ("status", "proprio", "token", "fused_applied", "fused_task"):
             return ParsedKey(kind, groups[0], groups[1])
         if kind == "fused_tile":
             return ParsedKey(kind, groups[0], None, _parsed_tile(key, groups[1], groups[2]))

@@ -11,6 +11,8 @@ MAX_TILE_BYTES = 256 * 1024
 MAX_STATUS_BYTES = 64 * 1024
 MAX_PROPRIO_BYTES = 1024 * 1024
 MAX_SMALL_BYTES = 1024 * 1024
+MAX_TASK_PATH_POINTS = 4096
+"""Waypoints in one task message's path at most."""
 """Fusion-server small messages (applied lists, update notices)."""
 MAX_TILE_COORD = 2**20
 ID_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import re
-from typing import Annotated, Any, ClassVar
+from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import (
@@ -297,6 +297,13 @@ class Twist(_Model):
     """Angular velocity (rad/s)."""
 
 
+TaskState = Literal["idle", "en_route", "reached", "abandoned"]
+"""A scout's account of its task: none, walking to it, arrived, given up (no progress)."""
+
+TaskReason = Literal["frontier", "operator", "covered", "no_target", "unknown_agent"]
+"""Why a task message holds its target: the planner's frontier, an operator override, or why not."""
+
+
 class AgentStatus(_Model):
     KIND: ClassVar[str] = "agent_status"
 
@@ -310,12 +317,22 @@ class AgentStatus(_Model):
     digest: list[tuple[WireInt, WireInt, WireInt]] = Field(default_factory=list)
     held: list[tuple[WireInt, list[tuple[WireInt, WireInt, WireInt]]]] = Field(default_factory=list)
     counters: dict[WireStr, WireInt] = Field(default_factory=dict)
+    # ---- exploration (optional: absent on the wire when None; docs/design.md "Team exploration") ----
+    task_target: tuple[WireFloat, WireFloat] | None = None
+    """The target (x, y, m) the scout is walking to, None when it has none."""
+    task_state: TaskState | None = None
+    """How the scout's current task stands, by its own account (the server infers arrival and
+    abandonment from it and from progress over time; asking for a task has no side effect)."""
+    fallen: bool | None = None
+    """True once the scout has fallen (its own estimate of tilt and base height)."""
 
     @model_validator(mode="after")
     def _check(self) -> AgentStatus:
         check_id(self.mission, "mission")
         check_id(self.agent, "agent")
         check_finite(self.t, "t")
+        if self.task_target is not None and not all(np.isfinite(self.task_target)):
+            raise WireError("non_finite", "NaN or inf values", "task_target")
         for name, vec in (("pose.p", self.pose.p), ("pose.q", self.pose.q), ("twist.v", self.twist.v),
                           ("twist.w", self.twist.w)):
             if not all(np.isfinite(vec)):
@@ -433,7 +450,35 @@ class FusedUpdates(_Model):
         return self
 
 
-Message = TileDelta | TileState | AgentStatus | ProprioFrames | AppliedList | FusedUpdates
+class Task(_Model):
+    """The fusion server's answer on ``fused/task/<agent>``: where the scout should go next.
+
+    ``target`` is None when there is nothing to do (``reason`` says why: the field is covered, no
+    reachable frontier, or the agent is unknown); ``path`` is the planned polyline from the scout's
+    last reported position to the target on the fused cost map (empty without a target)."""
+
+    KIND: ClassVar[str] = "task"
+    mission: WireStr
+    agent: WireStr
+    target: tuple[WireFloat, WireFloat] | None = None
+    path: list[tuple[WireFloat, WireFloat]] = Field(default_factory=list, max_length=limits.MAX_TASK_PATH_POINTS)
+    reason: TaskReason
+
+    @model_validator(mode="after")
+    def _check(self) -> Task:
+        check_id(self.mission, "mission")
+        check_id(self.agent, "agent")
+        if self.target is not None and not all(np.isfinite(self.target)):
+            raise WireError("non_finite", "NaN or inf values", "target")
+        for i, point in enumerate(self.path):
+            if not all(np.isfinite(point)):
+                raise WireError("non_finite", "NaN or inf values", f"path.{i}")
+        if self.target is None and self.path:
+            raise WireError("invalid", "a path without a target", "path")
+        return self
+
+
+Message = TileDelta | TileState | AgentStatus | ProprioFrames | AppliedList | FusedUpdates | Task
 MESSAGE_TYPES: dict[str, type[_Model]] = {
-    cls.KIND: cls for cls in (TileDelta, TileState, AgentStatus, ProprioFrames, AppliedList, FusedUpdates)
+    cls.KIND: cls for cls in (TileDelta, TileState, AgentStatus, ProprioFrames, AppliedList, FusedUpdates, Task)
 }

@@ -16,6 +16,7 @@ from schemas.messages import (
     AppliedList,
     FusedUpdates,
     ProprioFrames,
+    Task,
     TileDelta,
     TileState,
 )
@@ -27,6 +28,7 @@ BYTE_LIMITS: dict[str, int] = {
     ProprioFrames.KIND: limits.MAX_PROPRIO_BYTES,
     AppliedList.KIND: limits.MAX_SMALL_BYTES,
     FusedUpdates.KIND: limits.MAX_SMALL_BYTES,
+    Task.KIND: limits.MAX_SMALL_BYTES,
 }
 """Bytes at most, per kind."""
 MAX_ANY_BYTES = max(BYTE_LIMITS.values())

@@ -14,7 +14,7 @@ from typing import Any, TypeVar
 from pydantic import BaseModel, ValidationError
 
 from schemas.errors import WireError
-from schemas.messages import ProprioFrames, TileDelta, TileMessage, TileState
+from schemas.messages import AgentStatus, ProprioFrames, TileDelta, TileMessage, TileState
 from schemas.wire.envelope import as_bytes, from_validation_error, kind_of, pack, unpack
 from schemas.wire.frames import decode_frames, encode_frames
 from schemas.wire.tile import decode_tile, encode_tile
@@ -27,6 +27,13 @@ _BODY_DECODERS: dict[type[BaseModel], Callable[[dict[str, Any]], dict[str, Any]]
     TileDelta: decode_tile, TileState: decode_tile, ProprioFrames: decode_frames,
 }
 """Kinds whose body needs more than the model (raw arrays); the others validate as they are."""
+
+
+_OPTIONAL_FIELDS: dict[type[BaseModel], tuple[str, ...]] = {
+    AgentStatus: ("task_target", "task_state", "fallen"),
+}
+"""Fields added after version 1 that are left out of a body when None, so a status without them is
+byte-for-byte what it always was."""
 
 
 def _lists(value: Any) -> Any:
@@ -44,6 +51,9 @@ def _encode_body(msg: BaseModel) -> dict[str, Any]:
     if isinstance(msg, ProprioFrames):
         return encode_frames(msg)
     body: dict[str, Any] = _lists(msg.model_dump(mode="python"))
+    for name in _OPTIONAL_FIELDS.get(type(msg), ()):
+        if body.get(name) is None:
+            body.pop(name, None)  # absent on the wire: what older peers send and expect
     return body
 
 
