@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench clean zenohd
 
 $(STAMP): pyproject.toml setup.py
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -26,6 +26,9 @@ bench: $(STAMP)
 	$(BIN)/python bench/agent_frames.py
 	$(BIN)/python bench/ingest.py
 	$(BIN)/sim-fleet bench --quick
+
+zenohd:  ## the real Zenoh router, built once into ~/.cache/scoutmap (deploy/zenohd.py)
+	$(PY) -m deploy.zenohd build
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
