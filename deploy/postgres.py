@@ -58,6 +58,8 @@ class PostgresCluster:
     root: Path
     port: int = field(default_factory=free_port)
     bin_dir: Path = field(default_factory=find_bin_dir)
+    remove_at_exit: bool = False
+    """Delete ``root`` when the ``with`` block ends (what :meth:`temporary` clusters do)."""
 
     @property
     def data_dir(self) -> Path:
@@ -76,7 +78,7 @@ class PostgresCluster:
     def temporary(cls, prefix: str = "scoutmap-pg-") -> PostgresCluster:
         """A cluster in a new folder under the system temp dir, which the ``postgres`` user can reach
         (pytest's ``tmp_path`` sits under a root-only folder, so a cluster there would not start)."""
-        return cls(Path(tempfile.mkdtemp(prefix=prefix)))
+        return cls(Path(tempfile.mkdtemp(prefix=prefix)), remove_at_exit=True)
 
     def _run(self, tool: str, *args: str, check: bool = True) -> subprocess.CompletedProcess[str]:
         argv = _as_service_user([str(self.bin_dir / tool), *args])
@@ -114,6 +116,17 @@ class PostgresCluster:
         return self._run("psql", "-h", str(self.socket_dir), "-p", str(self.port), "-U", SERVICE_USER,
                          "-d", "postgres", "-tAc", sql).stdout
 
+    def dsn_of(self, database: str) -> str:
+        """The libpq URL of another database of this cluster."""
+        return f"postgresql://{SERVICE_USER}@127.0.0.1:{self.port}/{database}"
+
+    def create_database(self, database: str) -> str:
+        """A new empty database (a lower-case identifier; tests take one each); its URL."""
+        if not database.replace("_", "").isalnum() or database != database.lower():
+            raise ValueError(f"database name {database!r} must be a lower-case identifier")
+        self._psql(f"CREATE DATABASE {database}")
+        return self.dsn_of(database)
+
     def stop(self, mode: str = "fast") -> None:
         """Stop the server (``fast``: roll back and disconnect; ``immediate``: like a crash)."""
         self._run("pg_ctl", "-D", str(self.data_dir), "-m", mode, "-w", "stop", check=False)
@@ -125,5 +138,11 @@ class PostgresCluster:
         self.start()
         return self
 
+    def remove(self) -> None:
+        """Delete the cluster folder (the server must be stopped)."""
+        shutil.rmtree(self.root, ignore_errors=True)
+
     def __exit__(self, *exc: object) -> None:
         self.stop("immediate")
+        if self.remove_at_exit:
+            self.remove()

@@ -34,7 +34,7 @@ FLAGS: dict[str, Flag] = {
     "listen": Flag(metavar="ENDPOINT"),
     "connect": Flag(metavar="ENDPOINT"),
     "http": Flag(metavar="HOST:PORT"),
-    "db": Flag(metavar="FILE"),
+    "db": Flag(metavar="FILE|URL"),
     "log_level": Flag(metavar="LEVEL"),
 }
 """The flags' extras: the name ``--res`` kept from before the unit suffix, metavars (the rest is generated

@@ -24,7 +24,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from fusion_server.errors import SettingsError
 from schemas.mission import MapParams
@@ -56,7 +56,11 @@ class FusionSettings(ProgramSettings, MapParams):
     mode: ZenohModeName | None = Field(default=None, description="override the router/client choice")
     # ---- HTTP and storage -----------------------------------------------------------------------
     http: str = Field(default="127.0.0.1:8000", description="host:port of the REST/WebSocket server")
-    db: Path = Field(default=Path("./scoutmap.sqlite"), description="SQLite file (WAL)")
+    db: Path | str = Field(default=Path("./scoutmap.sqlite"),
+                           description="SQLite file (WAL) or a postgresql:// URL (several replicas)")
+    store_poll_s: float = Field(default=2.0, gt=0,
+                                description="PostgreSQL: period of the pickup of other replicas' rows")
+    store_retry_max_s: float = Field(default=5.0, gt=0, description="longest wait between two failed commits")
     # ---- security (docs/design.md "Security"; off without ``auth``) -----------------------------
     auth: Path | None = Field(default=None, description="security file (TOML): Zenoh users, REST tokens")
     # ---- ingest ---------------------------------------------------------------------------------
@@ -75,6 +79,14 @@ class FusionSettings(ProgramSettings, MapParams):
     dead_letter_head_bytes: int = Field(default=64, ge=1, le=4096, description="payload bytes kept per letter")
     stop_timeout_s: float = Field(default=5.0, gt=0, description="longest wait for a thread at stop")
     log_level: LogLevel = Field(default="INFO", description="Python logging level name (any case)")
+
+    @field_validator("db", mode="before")
+    @classmethod
+    def _db_path_or_url(cls, value: Any) -> Path | str:
+        """A ``postgresql://`` URL stays text; anything else is a SQLite file path."""
+        if isinstance(value, str) and value.startswith(("postgresql://", "postgres://")):
+            return value
+        return Path(value)
 
     # ---- derived --------------------------------------------------------------------------------
 

@@ -156,6 +156,9 @@ class ZenohIO:
         self.resyncer: Resyncer | None = None
         self._ke_cache: dict[str, zenoh.KeyExpr] = {}
         self._deltas: zenoh.handlers.Handler[zenoh.Sample] | None = None
+        self.applied_of: Callable[[MissionMap, str], list[tuple[int, int, int, int]]] = MissionMap.applied
+        """What ``fused/applied`` answers for ``(mission map, agent)``: the in-memory seqs by default;
+        the service answers what its store holds (called under the registry lock)."""
 
     @contextlib.contextmanager
     def open(self) -> Iterator[ZenohIO]:
@@ -277,7 +280,7 @@ class ZenohIO:
         with self.registry.lock:
             if parsed is not None and parsed.kind == "fused_applied" and parsed.agent is not None:
                 mm = self.registry.mission(parsed.mission)
-                applied = mm.applied(parsed.agent) if mm is not None else []
+                applied = self.applied_of(mm, parsed.agent) if mm is not None else []
                 replies.append((selector, codec.encode(AppliedList(applied=applied))))
             else:
                 query_ke = zenoh.KeyExpr(selector)
@@ -285,7 +288,7 @@ class ZenohIO:
                     for agent in sorted(mm.agents):
                         key = keys.fused_applied(mm.mission, agent)
                         if query_ke.intersects(self._ke(key)):
-                            replies.append((key, codec.encode(AppliedList(applied=mm.applied(agent)))))
+                            replies.append((key, codec.encode(AppliedList(applied=self.applied_of(mm, agent)))))
         return replies
 
     def _tile_replies(self, selector: str) -> list[tuple[str, bytes]]:

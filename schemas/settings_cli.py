@@ -133,6 +133,8 @@ def _kind(annotation: Any) -> dict[str, Any]:
         return {"choices": [str(c) for c in get_args(inner)]}
     if inner in (str, int, float, Path):
         return {}
+    if get_origin(inner) in (Union, types.UnionType) and set(get_args(inner)) <= {str, Path}:
+        return {}  # a path or a URL (``--db``): text, the model tells them apart
     raise TypeError(f"no command-line form for a settings field of type {annotation!r}")
 
 

@@ -73,7 +73,8 @@ def test_what_the_ingest_merged_survives_a_restart(settings: FusionSettings, bui
 def test_gauges_are_current_levels(settings: FusionSettings, builder: Callable[..., Any]) -> None:
     service = FusionService(settings)
     assert service.gauges() == {"ingest_queue_depth": 0, "ingest_queue_capacity": settings.ingest_queue,
-                                "missions": 0, "contributions": 0, "tiles": 0, "uptime_s": 0.0}
+                                "missions": 0, "contributions": 0, "tiles": 0, "uptime_s": 0.0,
+                                "store_ok": 0, "store_failures": 0, "store_pending_rows": 0}  # not started
     b = builder("scout-1", mission="g", res_m=settings.res_m)
     for ix in (0, 40):  # two tiles
         b.stats(ix, 0, "cot", 0.7)
@@ -86,6 +87,7 @@ def test_gauges_are_current_levels(settings: FusionSettings, builder: Callable[.
     assert {k: levels[k] for k in ("ingest_queue_depth", "missions", "contributions", "tiles")} == {
         "ingest_queue_depth": 0, "missions": 1, "contributions": 2, "tiles": 2}
     assert levels["uptime_s"] >= 0.0
+    assert (levels["store_ok"], levels["store_failures"], levels["store_pending_rows"]) == (1, 0, 0)
 
 
 def test_a_bad_store_path_fails_the_start(tmp_path: Path, free_endpoint: str) -> None:
