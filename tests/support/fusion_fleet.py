@@ -221,8 +221,12 @@ def applied_by_replier(endpoint: str, mission: str, agent: str) -> dict[str, lis
     with zenoh.open(conf) as session:
         replies = list(session.get(keys.fused_applied(mission, agent), timeout=5.0, target=zenoh.QueryTarget.ALL,
                                    consolidation=zenoh.ConsolidationMode.NONE))
-    return {str(r.replier_id): [tuple(a) for a in codec.decode_as(r.ok.payload.to_bytes(), AppliedList).applied]
-            for r in replies if r.ok is not None}
+    out: dict[str, list[tuple[int, int, int, int]]] = {}
+    for r in replies:
+        if r.ok is not None:
+            applied = codec.decode_as(r.ok.payload.to_bytes(), AppliedList).applied
+            out[str(r.replier_id)] = [(int(e), int(tx), int(ty), int(seq)) for e, tx, ty, seq in applied]
+    return out
 
 
 def fused_from_store(db: str | Path, mission: str) -> Tiles:
