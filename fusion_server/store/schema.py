@@ -6,6 +6,10 @@ version runs in its own transaction, in order, and inserts its row. SQLite files
 versioning hold exactly migration 1 (its ``CREATE TABLE IF NOT EXISTS`` leaves them as they are).
 PostgreSQL runs them under a transaction-level advisory lock, so replicas starting together migrate
 once. A new migration is appended here; an applied one is never edited.
+
+PostgreSQL keeps the blobs with ``STORAGE EXTERNAL`` (out of line, not compressed): a TileState of
+float arrays hardly compresses, and pglz on every ~30-130 KiB blob cost about two thirds of a group
+commit's time (``bench/store.py``).
 """
 
 from __future__ import annotations
@@ -54,6 +58,7 @@ CREATE TABLE IF NOT EXISTS contributions (
     rev BIGINT NOT NULL DEFAULT nextval('contributions_rev'), writer TEXT NOT NULL DEFAULT '',
     PRIMARY KEY (mission, agent, epoch, tx, ty));
 CREATE INDEX IF NOT EXISTS contributions_by_rev ON contributions (rev);
+ALTER TABLE contributions ALTER COLUMN blob SET STORAGE EXTERNAL;
 CREATE TABLE IF NOT EXISTS agents (
     mission TEXT NOT NULL, agent TEXT NOT NULL, status TEXT NOT NULL, last_seen DOUBLE PRECISION NOT NULL,
     PRIMARY KEY (mission, agent));
