@@ -59,7 +59,8 @@ def test_metric_types(client: TestClient) -> None:
     gauges = {"scoutmap_up", "scoutmap_uptime_seconds", "scoutmap_missions", "scoutmap_mission_version",
               "scoutmap_mission_tiles", "scoutmap_mission_agents", "scoutmap_mission_agents_online",
               "scoutmap_live_clients", "scoutmap_ingest_queue_depth", "scoutmap_ingest_queue_capacity",
-              "scoutmap_contributions", "scoutmap_tiles"}
+              "scoutmap_contributions", "scoutmap_tiles",
+              "scoutmap_store_ok", "scoutmap_store_failures", "scoutmap_store_pending_rows"}
     assert {name: fam.type for name, fam in f.items()} == {**dict.fromkeys(counters, "counter"),
                                                            **dict.fromkeys(gauges, "gauge")}
 
