@@ -45,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
     """Every field of :class:`~fusion_server.settings.FusionSettings` as a flag (generated; see ``FLAGS``)."""
     p = argparse.ArgumentParser(
         prog="fusion-server",
-        description="Fuse the scouts' terrain maps (Zenoh ingest, SQLite store) and serve them over HTTP "
+        description="Fuse the scouts' terrain maps (Zenoh ingest, SQLite or PostgreSQL store) and serve them over HTTP "
                     "(REST, WebSocket, dashboard). Every flag can also be set as SCOUTMAP_<FLAG> or in the "
                     "--config TOML file; flags win over the environment, which wins over the file.",
     )

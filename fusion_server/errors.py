@@ -3,7 +3,7 @@
     Exception
     └── FusionError                 anything the fusion server raises on purpose
         ├── SettingsError           a bad option, environment variable or TOML file
-        ├── StoreError              the SQLite store cannot be opened, read or written
+        ├── StoreError              the store (SQLite or PostgreSQL) cannot be opened, read or written
         ├── NotFoundError           a mission, tile, agent or layer that does not exist (HTTP 404)
         ├── RequestError            a request that breaks the API's rules (HTTP 400/422)
         └── RejectedMessage         a wire message the ingest refuses; ``reason`` is its counter name
@@ -24,7 +24,7 @@ class SettingsError(FusionError):
 
 
 class StoreError(FusionError):
-    """The SQLite store cannot be opened, read or written."""
+    """The store (SQLite file or PostgreSQL) cannot be opened, read or written."""
 
 
 class NotFoundError(FusionError):

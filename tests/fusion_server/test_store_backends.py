@@ -5,6 +5,7 @@ the planner lock, and the pickup cursor that shows one writer's rows to another.
 from __future__ import annotations
 
 import sqlite3
+import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -12,9 +13,12 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from polling import wait_for
 
+from fusion_server.errors import StoreError
 from fusion_server.fused_map import MissionMap
-from fusion_server.store import MissionRow, PendingWrites, StoreBackend, open_store
+from fusion_server.settings import load_settings
+from fusion_server.store import MissionRow, PendingWrites, SqliteStore, StoreBackend, StoreWriter, open_store
 from fusion_server.store.postgres import masked_url
 from fusion_server.store.schema import LATEST_VERSION, MIGRATIONS
 from schemas.cellstats import CellStats
@@ -146,8 +150,8 @@ def test_one_postgres_replica_plans_at_a_time(pg_url: str) -> None:
         assert a.planner_lock("m")  # held: still True, not stacked
         assert not b.planner_lock("m")
         assert b.planner_lock("other")  # one lock per mission
-        a.close()  # the holder goes away: the lock is free
-        assert b.planner_lock("m")
+        a.close()  # the holder goes away: the lock is free once its server process has ended
+        assert wait_for(lambda: b.planner_lock("m"), 10.0, every_s=0.05)
     finally:
         a.close()
         b.close()
@@ -180,3 +184,54 @@ def test_postgres_shows_each_writer_the_others_rows_once(pg_url: str) -> None:
 def test_the_password_never_shows() -> None:
     assert masked_url("postgresql://u:s3cret@db:5432/x") == "postgresql://u:***@db:5432/x"
     assert masked_url("postgresql://u@db/x") == "postgresql://u@db/x"
+
+
+class FlakyStore(SqliteStore):
+    """A real SQLite store whose first ``fail`` writes raise StoreError (the fault-injecting wrapper)."""
+
+    def __init__(self, path: Path, fail: int) -> None:
+        super().__init__(path)
+        self.fail = fail
+        self.attempts: list[float] = []
+
+    def write(self, pending: PendingWrites) -> int:
+        self.attempts.append(time.monotonic())
+        if len(self.attempts) <= self.fail:
+            raise StoreError("injected failure")
+        return super().write(pending)
+
+
+def test_the_writer_backs_off_keeps_every_row_and_writes_the_newest(tmp_path: Path) -> None:
+    rng = np.random.default_rng(5)
+    mm = MissionMap("m", RES, "stride")
+    flaky = FlakyStore(tmp_path / "f.sqlite", fail=4)
+    errors: list[Exception] = []
+    written: list[int] = []
+    sizes: list[int] = []
+    writer = StoreWriter(lambda: flaky, lambda: pending_of(mm), interval_s=0.02,
+                         on_commit=lambda rows, _s: written.append(rows), on_error=errors.append,
+                         retry_max_s=0.1, on_written=lambda p: sizes.append(len(p.contributions)))
+    for seq in (1, 2):
+        mm.apply_delta(delta(rng, "a", 1, (0, 0), seq))
+    writer.start()
+    try:
+        assert wait_for(lambda: len(errors) >= 2, 10.0)
+        mm.apply_delta(delta(rng, "a", 1, (0, 0), 3))  # a newer version of the held row, and a new row
+        mm.apply_delta(delta(rng, "a", 1, (5, 5), 1))
+        assert wait_for(lambda: written, 10.0)
+        assert writer.healthy and writer.pending_rows == 0
+    finally:
+        writer.stop(5.0)
+    assert len(errors) == 4 and all(isinstance(e, StoreError) for e in errors)
+    gaps = np.diff(flaky.attempts[:5])
+    assert gaps[0] >= 0.035 and gaps[1] >= 0.075 and gaps[3] >= 0.095  # 0.04, 0.08, then retry_max_s 0.1
+    assert sizes[0] == 2  # one row per contribution: the held seq 2 gave way to seq 3, not both
+    with SqliteStore(tmp_path / "f.sqlite") as store:
+        assert sorted((s.tx, s.ty, s.seq) for s in store.contributions("m")) == [(0, 0, 3), (5, 5, 1)]
+
+
+def test_settings_take_a_path_or_a_postgres_url(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert load_settings(db="postgresql://u@h:5/d").db == "postgresql://u@h:5/d"
+    assert load_settings(db="some/file.sqlite").db == Path("some/file.sqlite")
+    monkeypatch.setenv("SCOUTMAP_DB", "postgres://u@h/d")
+    assert load_settings().db == "postgres://u@h/d"
