@@ -7,7 +7,10 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import sqlite3
+import subprocess
+import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -113,3 +116,16 @@ def test_a_replica_picks_up_what_another_committed(pg_url: str, free_endpoint: s
         a.store.save_task_override("m1", "scout-1", 2.0, 3.0, 1.0)
         assert b.store.task_overrides("m1") == {"scout-1": (2.0, 3.0)}
         assert a.store.planner_lock("m1") and not b.store.planner_lock("m1")
+
+
+def test_an_unreachable_database_fails_the_start_without_showing_the_password() -> None:
+    """``fusion-server --db postgresql://…`` with nothing listening: exit code 3, a message naming the
+    store, the password masked."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SCOUTMAP_")}
+    done = subprocess.run(
+        [str(Path(sys.executable).parent / "fusion-server"), "--db", f"postgresql://u:s3cret@127.0.0.1:{free_port()}/x",
+         "--http", f"127.0.0.1:{free_port()}", "--listen", f"tcp/127.0.0.1:{free_port()}"],
+        capture_output=True, text=True, timeout=120, env=env)
+    assert done.returncode == 3
+    assert "store open failed (postgresql://u:***@127.0.0.1:" in done.stderr
+    assert "s3cret" not in done.stderr + done.stdout
