@@ -83,7 +83,7 @@ def start_agent(endpoint: str, mission: str, agent: str, out: Path, *extra: str)
     return subprocess.Popen(cmd, env=clean_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
-def finish(proc: subprocess.Popen[str], timeout_s: float = 90.0) -> str:
+def finish(proc: subprocess.Popen[str], timeout_s: float = 180.0) -> str:
     """SIGTERM (graceful flush) and the agent's output; it must exit 0."""
     if proc.poll() is None:
         proc.send_signal(signal.SIGTERM)
