@@ -48,10 +48,10 @@ class PendingWrites:
         """This (older, failed) batch followed by ``newer``, each contribution and agent once: the
         highest seq, the newest status. So a long outage holds at most one blob per contribution
         instead of one per failed commit."""
-        contribs: dict[tuple[str, str, int, int, int], tuple[str, ContributionSnapshot, float, GiaSupport]] = {}
+        contribs: dict[ContribId, tuple[str, ContributionSnapshot, float, GiaSupport]] = {}
         for row in self.contributions + newer.contributions:
             snap = row[1]
-            key = (row[0], snap.agent, snap.epoch, snap.tx, snap.ty)
+            key: ContribId = (row[0], snap.agent, snap.epoch, snap.tx, snap.ty)
             old = contribs.get(key)
             if old is None or snap.seq >= old[1].seq:
                 contribs[key] = row

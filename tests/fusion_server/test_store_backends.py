@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from polling import wait_for
 
 from fusion_server.errors import StoreError
-from fusion_server.fused_map import MissionMap
+from fusion_server.fused_map import ContributionSnapshot, MissionMap
 from fusion_server.settings import load_settings
 from fusion_server.store import MissionRow, PendingWrites, SqliteStore, StoreBackend, StoreWriter, open_store
 from fusion_server.store.postgres import masked_url
@@ -235,3 +235,27 @@ def test_settings_take_a_path_or_a_postgres_url(monkeypatch: pytest.MonkeyPatch)
     assert load_settings(db="some/file.sqlite").db == Path("some/file.sqlite")
     monkeypatch.setenv("SCOUTMAP_DB", "postgres://u@h/d")
     assert load_settings().db == "postgres://u@h/d"
+
+
+@settings(max_examples=60, deadline=None)
+@given(batches=st.lists(st.lists(st.tuples(st.sampled_from(["a", "b"]), st.integers(0, 2), st.integers(1, 9)),
+                                 max_size=6), min_size=1, max_size=5))
+def test_held_batches_keep_one_row_per_contribution_with_the_highest_seq(
+        batches: list[list[tuple[str, int, int]]]) -> None:
+    """However many failed commits pile up, the retry holds each contribution once, at its highest seq,
+    and each agent's status once."""
+    def pending(rows: list[tuple[str, int, int]]) -> PendingWrites:
+        return PendingWrites([MissionRow("m", RES, "stride")],
+                             [("m", ContributionSnapshot(agent, 1, tx, 0, seq, 0.0, None, b""), RES, "stride")
+                              for agent, tx, seq in rows], [("m", agent, {}, float(seq)) for agent, _, seq in rows], [])
+
+    held = PendingWrites([], [], [], [])
+    for rows in batches:
+        held = held.extended(pending(rows))
+    want: dict[tuple[str, int], int] = {}
+    for rows in batches:
+        for agent, tx, seq in rows:
+            want[(agent, tx)] = max(want.get((agent, tx), 0), seq)
+    got = {(s.agent, s.tx): s.seq for _, s, _, _ in held.contributions}
+    assert got == want and len(held.contributions) == len(want)
+    assert len(held.missions) == 1 and len(held.agents) == len({a for rows in batches for a, _, _ in rows})
