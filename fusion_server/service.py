@@ -316,6 +316,8 @@ class FusionService:
         if self.store is None:
             raise StoreError("the fusion service is not running")
         self.store.delete_mission(mission)
+        with self.registry.lock:
+            self._persisted_missions.discard(mission)  # recreated later: its mission row is written again
         with self._committed_lock:
             for key in [k for k in self._committed if k[0] == mission]:
                 del self._committed[key]

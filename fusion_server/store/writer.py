@@ -42,6 +42,7 @@ class StoreWriter:
         self._on_commit = on_commit
         self._on_error = on_error
         self._on_written = on_written
+        self._keep = dead_letter_keep
         self._stop = threading.Event()
         self._flush = threading.Event()
         self._flushed = threading.Condition()
@@ -103,6 +104,7 @@ class StoreWriter:
             pending = self._collect()
             if self._retry is not None:
                 pending = self._retry.extended(pending)
+                del pending.dead_letters[:-self._keep]  # the store keeps no more than these either
                 self._retry = None
             if pending:
                 if self._store is None:

@@ -116,6 +116,9 @@ def test_a_replica_picks_up_what_another_committed(pg_url: str, free_endpoint: s
         a.store.save_task_override("m1", "scout-1", 2.0, 3.0, 1.0)
         assert b.store.task_overrides("m1") == {"scout-1": (2.0, 3.0)}
         assert a.store.planner_lock("m1") and not b.store.planner_lock("m1")
+        a.delete_mission_rows("m1")
+        assert b.store.missions() == [] and b.store.task_overrides("m1") == {}
+        assert committed(a, "scout-1") == []  # fused/applied no longer claims what the store dropped
 
 
 def test_an_unreachable_database_fails_the_start_without_showing_the_password() -> None:
