@@ -47,7 +47,7 @@ from agent.state_store import HeldEpochs, StateStore
 from schemas import codec, keys, limits
 from schemas.errors import WireError
 from schemas.messages import AgentStatus, AppliedList, Pose, ProprioFrames, TileDelta, TileState, Twist
-from schemas.zenoh_config import zenoh_config_json
+from schemas.zenoh_config import ZenohSecurityError, secured_config_json
 
 if TYPE_CHECKING:
     from agent.pipeline import ScoutPipeline
@@ -138,7 +138,11 @@ class AgentNode:
         """Open the Zenoh session (client mode) and declare the token, queryable and status publisher."""
         if not self.settings.publish or self._session is not None:
             return self
-        cfg = zenoh.Config.from_json5(zenoh_config_json("client", connect=self.settings.connect))
+        try:  # the scout's user is its agent name (docs/design.md "Security")
+            cfg = zenoh.Config.from_json5(secured_config_json("client", self.settings, connect=self.settings.connect,
+                                                              default_user=self.agent))
+        except ZenohSecurityError as err:
+            raise SettingsError(str(err)) from None
         try:
             session = self._stack.enter_context(zenoh.open(cfg))
         except zenoh.ZError as err:

@@ -17,7 +17,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, ClassVar
 
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 from pydantic_settings import SettingsConfigDict
 
 from agent.config import AgentConfig, EstimatorParams
@@ -32,11 +32,12 @@ from schemas.settings import (
     SettingsFileError,
     load_program_settings,
 )
+from schemas.zenoh_config import ZenohSecurity
 
 
-class AgentSettings(ProgramSettings, MissionParams, AgentIdentity, EstimatorParams):
+class AgentSettings(ProgramSettings, MissionParams, AgentIdentity, EstimatorParams, ZenohSecurity):
     """Everything a scout process needs to know: mission, identity and estimator thresholds (inherited),
-    Zenoh, input, storage, faults."""
+    Zenoh (its credentials and TLS files inherited from ``ZenohSecurity``), input, storage, faults."""
 
     model_config = SettingsConfigDict(**{**ProgramSettings.model_config, "frozen": True})
     TOML_TABLE: ClassVar[str | None] = "scout_agent"
@@ -88,6 +89,15 @@ class AgentSettings(ProgramSettings, MissionParams, AgentIdentity, EstimatorPara
     """Drop every delta whose mission time is at or past this (s)."""
     fault_drop_final: bool = False
     """Drop every delta of the shutdown batch (the last delta of each tile dirty at SIGTERM)."""
+
+    @model_validator(mode="after")
+    def _user_is_the_agent(self) -> AgentSettings:
+        """A scout authenticates with its agent name: the routers' policy grants a user its own keys only,
+        so any other name could publish nothing (docs/design.md "Security")."""
+        if self.zenoh_user is not None and self.zenoh_user != self.agent:
+            raise ValueError(f"zenoh_user {self.zenoh_user!r} must be the agent name {self.agent!r} "
+                             "(a scout authenticates as itself)")
+        return self
 
     @field_validator("fault_drop_after_t_s")
     @classmethod

@@ -24,6 +24,7 @@ import uvicorn
 from fusion_server.app import create_app
 from fusion_server.errors import SettingsError
 from fusion_server.settings import FusionSettings, load_settings
+from fusion_server.zenoh_acl import check_zenoh_security
 from schemas.settings_cli import Flag, add_settings_arguments, overrides_from_args
 
 log = logging.getLogger("fusion_server")
@@ -36,6 +37,10 @@ FLAGS: dict[str, Flag] = {
     "http": Flag(metavar="HOST:PORT"),
     "db": Flag(metavar="FILE"),
     "log_level": Flag(metavar="LEVEL"),
+    "zenoh_password_file": Flag(metavar="FILE"),
+    "tls_cert": Flag(metavar="PEM"),
+    "tls_key": Flag(metavar="PEM"),
+    "tls_ca": Flag(metavar="PEM"),
 }
 """The flags' extras: the name ``--res`` kept from before the unit suffix, metavars (the rest is generated
 from :class:`~fusion_server.settings.FusionSettings`)."""
@@ -110,6 +115,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         settings = settings_from_args(args)
         settings.http_host_port  # noqa: B018 - validate host:port before anything starts
+        check_zenoh_security(settings)
     except SettingsError as err:
         print(f"fusion-server: {err}", file=sys.stderr)
         return EXIT_USAGE

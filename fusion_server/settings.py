@@ -36,13 +36,16 @@ from schemas.settings import (
     SettingsFileError,
     load_program_settings,
 )
+from schemas.zenoh_config import ZenohSecurity
 
 ZenohModeName = Literal["router", "peer", "client"]
 
 
-class FusionSettings(ProgramSettings, MapParams):
+class FusionSettings(ProgramSettings, MapParams, ZenohSecurity):
     """Every option of ``fusion-server`` (docs/design.md "Processes"); units in the names. ``res_m`` and
-    ``gia_support`` (inherited) are the map parameters of missions the server creates."""
+    ``gia_support`` (inherited) are the map parameters of missions the server creates; ``zenoh_user``,
+    ``zenoh_password_file`` and ``tls_*`` (inherited from ``ZenohSecurity``) are its own credentials and
+    certificates on every Zenoh link."""
 
     model_config = ProgramSettings.model_config  # the settings behaviour, not the mixins' plain one
     TOML_TABLE: ClassVar[str | None] = "fusion_server"

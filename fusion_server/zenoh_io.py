@@ -23,16 +23,18 @@ from collections.abc import Callable, Iterator
 
 import zenoh
 
+from fusion_server.errors import SettingsError
 from fusion_server.fused_map import MissionMap
 from fusion_server.ingest import Ingest, Item
 from fusion_server.registry import Registry
 from fusion_server.settings import FusionSettings
+from fusion_server.zenoh_acl import RouterAuth, embedded_router_auth
 from schemas import codec, keys
 from schemas.codec import TileHeader
 from schemas.limits import GiaSupport
 from schemas.messages import AppliedList, FusedUpdates, TileState
 from schemas.tile import TileData
-from schemas.zenoh_config import zenoh_config_json
+from schemas.zenoh_config import ZenohSecurityError, secured_config_json
 
 log = logging.getLogger(__name__)
 
@@ -40,11 +42,35 @@ TileReq = tuple[str, str, int, int]
 """``(mission, agent, tx, ty)``."""
 
 
-def session_config(settings: FusionSettings) -> zenoh.Config:
-    """Router (listening) by default, client of ``connect`` routers when given (settings docstring)."""
+def session_config(settings: FusionSettings, router_auth: RouterAuth | None = None) -> zenoh.Config:
+    """Router (listening) by default, client of ``connect`` routers when given (settings docstring); with
+    ``router_auth`` the router checks its clients' passwords and applies the access-control policy. The
+    server's own ``--zenoh-user`` / ``--zenoh-password-file`` and TLS files apply to every link."""
     mode = settings.zenoh_mode
     listen = settings.listen if mode != "client" else []
-    return zenoh.Config.from_json5(zenoh_config_json(mode, listen=listen, connect=settings.connect))
+    try:
+        text = secured_config_json(
+            mode, settings, listen=listen, connect=settings.connect,
+            users_file=router_auth.users_file if router_auth else None,
+            access_control=router_auth.access_control if router_auth else None)
+        return zenoh.Config.from_json5(text)
+    except ZenohSecurityError as err:
+        raise SettingsError(str(err)) from None
+
+
+def open_session(settings: FusionSettings) -> zenoh.Session:
+    """The server's session, opened. With ``--auth`` on a router, the users' dictionary exists only while
+    the session opens (Zenoh reads it then): no password file outlives the start, even after a SIGKILL."""
+    if settings.auth is None or settings.zenoh_mode == "client":
+        if settings.auth is not None:
+            log.info("--auth: the routers this client joins check the Zenoh users (their config: "
+                     "python -m fusion_server.zenoh_acl)")
+        return zenoh.open(session_config(settings))
+    if settings.connect:
+        log.warning("--auth on a router that also joins %d router(s): links it opens carry no user name, so "
+                    "its default-deny policy applies to them too", len(settings.connect))
+    with embedded_router_auth(settings.auth, settings.zenoh_user) as router_auth:
+        return zenoh.open(session_config(settings, router_auth))
 
 
 class Resyncer:
@@ -160,7 +186,7 @@ class ZenohIO:
     @contextlib.contextmanager
     def open(self) -> Iterator[ZenohIO]:
         """Open the session and declare everything; leaving the block undeclares and closes it."""
-        with zenoh.open(session_config(self.settings)) as session:
+        with open_session(self.settings) as session:
             self.session = session
             self.resyncer = Resyncer(session, self.ingest, self.registry, self.settings)
             self.resyncer.start()

@@ -19,6 +19,10 @@ FLAGS: dict[str, Flag] = {
     "connect": Flag(metavar="ENDPOINT"),
     "listen": Flag(metavar="ENDPOINT"),
     "http": Flag(metavar="HOST:PORT"),
+    "zenoh_password_file": Flag(metavar="FILE"),
+    "tls_cert": Flag(metavar="PEM"),
+    "tls_key": Flag(metavar="PEM"),
+    "tls_ca": Flag(metavar="PEM"),
 }
 """The flags' metavars (the rest, old names of renamed fields included, is generated from
 :class:`~sim_fleet.settings.SimSettings`)."""
@@ -53,6 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_settings_arguments(demo, SimSettings, FLAGS, exclude=NOT_FOR["demo"])
     demo.add_argument("--keep-serving", action="store_true", help="keep the server up after the scouts finish")
     demo.add_argument("--out", type=Path, help="output folder (default runs/demo-<time>)")
+    demo.add_argument("--secure", action="store_true",
+                      help="lock the run: a per-run auth file (Zenoh users, REST token) in the output folder, "
+                           "password authentication and access control on the server's router")
     return parser
 
 
@@ -126,7 +133,7 @@ def demo_settings(args: argparse.Namespace) -> SimSettings:
 def cmd_demo(args: argparse.Namespace) -> int:
     from sim_fleet.fleet.demo import main as demo_main
 
-    return demo_main(demo_settings(args), keep_serving=args.keep_serving, out=args.out)
+    return demo_main(demo_settings(args), keep_serving=args.keep_serving, out=args.out, secure=args.secure)
 
 
 def main(argv: list[str] | None = None) -> int:

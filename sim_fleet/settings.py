@@ -19,11 +19,12 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, ClassVar
 
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from agent.config import EstimatorParams
 from schemas.mission import DEFAULT_ROBOT, MissionId, MissionParams, RobotName
 from schemas.settings import DEFAULT_ENDPOINT, Endpoints, ProgramSettings, TextList, load_program_settings
+from schemas.zenoh_config import ZenohSecurity
 from sim_fleet.control.state import StateEstimate
 from sim_fleet.sensors.presets import DEFAULT_SENSOR_PRESET, SensorPresetName
 
@@ -36,8 +37,20 @@ BENCH_SECTIONS = ("flat", "ramps", "a1", "lunar", "fleet", "accuracy", "estimati
 importing the simulator."""
 
 
-class SimSettings(ProgramSettings, MissionParams, EstimatorParams):
-    """What ``sim-fleet run`` and ``sim-fleet demo`` simulate, and how their scouts publish."""
+SECURITY_JOB_FIELDS = tuple(ZenohSecurity.model_fields)
+"""The Zenoh credential and TLS options every simulated scout gets (``ScoutJob`` fields of these names)."""
+
+
+def scout_agent(index: int) -> str:
+    """The agent name (and Zenoh user) of simulated scout ``index`` (0-based): ``scout-1``, ``scout-2``, ..."""
+    return f"scout-{index + 1}"
+
+
+class SimSettings(ProgramSettings, MissionParams, EstimatorParams, ZenohSecurity):
+    """What ``sim-fleet run`` and ``sim-fleet demo`` simulate, and how their scouts publish. The Zenoh
+    credentials and TLS files (inherited from ``ZenohSecurity``) are every scout's: each authenticates
+    with its agent name, its password the ``scout-i:password`` line of ``zenoh_password_file`` (or the
+    file's one password for all)."""
 
     model_config = ProgramSettings.model_config  # the settings behaviour, not the mixins' plain one
     TOML_TABLE: ClassVar[str | None] = "sim_fleet"
@@ -85,18 +98,28 @@ class SimSettings(ProgramSettings, MissionParams, EstimatorParams):
     listen: Endpoints = Field(default_factory=lambda: [DEFAULT_ENDPOINT])
     """Zenoh endpoints of the demo's embedded router (its scouts connect there)."""
 
+    @model_validator(mode="after")
+    def _user_is_each_scout(self) -> SimSettings:
+        """Each scout authenticates as its agent name; one ``zenoh_user`` fits only a one-scout run."""
+        if self.zenoh_user is not None and (self.scouts != 1 or self.zenoh_user != scout_agent(0)):
+            raise ValueError(f"zenoh_user: each simulated scout authenticates with its agent name "
+                             f"({scout_agent(0)}..{scout_agent(self.scouts - 1)}); give zenoh_password_file "
+                             "with one user:password line per scout instead")
+        return self
+
     def scout_job_fields(self, index: int) -> dict[str, Any]:
         """The ``sim_fleet.fleet.ScoutJob`` fields of scout ``index`` (0-based) that come from these
         settings, so ``run`` and ``demo`` build their jobs from one mapping; route and outputs are the
         caller's."""
         return {
-            "agent": f"scout-{index + 1}", "robot": self.robot, "terrain": self.terrain,
+            "agent": scout_agent(index), "robot": self.robot, "terrain": self.terrain,
             "duration_s": self.duration_s, "control_hz": self.control_hz, "speed_mps": self.speed_mps,
             "gravity_mps2": self.gravity_mps2, "pose_noise_m": self.pose_noise_m, "seed": self.seed + index,
             "mission": self.mission, "res_m": self.res_m, "gia_support": self.gia_support,
             "publish": self.publish, "connect": list(self.connect), "publish_period_s": self.publish_period_s,
             "slip": self.slip, "cot": self.cot, "gia": self.gia, "sensors": self.sensors,
             "state_estimate": self.state_estimate, "friction_field": self.friction_field,
+            **{name: getattr(self, name) for name in SECURITY_JOB_FIELDS},
         }
 
 

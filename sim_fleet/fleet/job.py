@@ -6,6 +6,7 @@ Plain data only (names and numbers, no MuJoCo or Zenoh objects), so it crosses t
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from agent.config import CotConfig, GiaConfig, SlipConfig
 from schemas.limits import DEFAULT_GIA_SUPPORT, DEFAULT_RES_M, GiaSupport
@@ -49,5 +50,12 @@ class ScoutJob:
     connect: list[str] = field(default_factory=list)
     publish_period_s: float = 0.5
     state_dir: str | None = None
+    zenoh_user: str | None = None
+    zenoh_password_file: Path | None = None
+    tls_cert: Path | None = None
+    tls_key: Path | None = None
+    tls_ca: Path | None = None
+    tls_mtls: bool = False
+    """Zenoh credentials and TLS files of the scout's node (``schemas.zenoh_config.ZenohSecurity``)."""
     stop_at_goal: bool = True
     batch_s: float = 0.1

@@ -24,6 +24,7 @@ from sim_fleet.evaluate import DRIFT_XY_BUDGET, DRIFT_Z_BUDGET, DriftProfile, dr
 from sim_fleet.fleet.job import ScoutJob
 from sim_fleet.plots import plot_drift
 from sim_fleet.scout import SimScout
+from sim_fleet.settings import SECURITY_JOB_FIELDS
 from sim_fleet.terrains.friction import field_params
 from sim_fleet.terrains.registry import make_terrain
 from sim_fleet.truth import save_truth
@@ -39,6 +40,7 @@ def open_node(job: ScoutJob, pipeline: ScoutPipeline) -> AgentNode:
         mission=job.mission, agent=job.agent, robot=job.robot, connect=list(job.connect),
         publish_period_s=job.publish_period_s, state_dir=Path(job.state_dir) if job.state_dir else None,
         res_m=job.res_m, gia_support=job.gia_support,
+        **{name: getattr(job, name) for name in SECURITY_JOB_FIELDS},
     )
     return AgentNode(settings, pipeline).open()
 

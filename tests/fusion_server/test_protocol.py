@@ -1,7 +1,9 @@
 """The fusion protocol end to end in one process: a real FusionService (the router) and real
 :class:`agent.node.AgentNode` s fed by local grids, with deltas dropped, duplicated and reordered by the
 agent's fault injector. Gaps and digests resync through the agents' state queryables; the fused map ends
-equal to the offline merge of the grids; restarts of the server and of an agent lose nothing."""
+equal to the offline merge of the grids; restarts of the server and of an agent lose nothing. Every test
+runs open and locked (``--auth``: password authentication and the default-deny policy on the router,
+each scout authenticated as itself): the protocol works unchanged under the policy."""
 
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ import numpy as np
 import pytest
 import zenoh
 from polling import wait_for
+from zenoh_lock import LOCK_MODES, Lock
 
 from agent.grid import LocalGrid, merge_grids
 from agent.node import AgentNode
@@ -25,7 +28,6 @@ from schemas.limits import STATS_LAYERS
 from schemas.messages import AppliedList, TileState
 from schemas.testing import assert_tile_close
 from schemas.tile import TileData
-from schemas.zenoh_config import zenoh_config_json
 
 MISSION = "proto"
 
@@ -45,10 +47,11 @@ def feed(grid: LocalGrid, rng: np.random.Generator, t: float, n: int = 40) -> No
     grid.add_slip(x, y, rng.integers(0, 3, n), rng.integers(0, 2, n), t)
 
 
-def node_for(endpoint: str, agent: str, grid: LocalGrid, state_dir: Path | None = None,
+def node_for(endpoint: str, agent: str, grid: LocalGrid, lock: Lock, state_dir: Path | None = None,
              **faults: object) -> AgentNode:
     settings = AgentSettings(mission=MISSION, agent=agent, connect=[endpoint], flush_timeout_s=10.0,
-                             status_period_s=0.2, state_dir=state_dir, **faults)  # type: ignore[arg-type]
+                             status_period_s=0.2, state_dir=state_dir, **lock.scout(),
+                             **faults)  # type: ignore[arg-type]
     return AgentNode(settings, grid)
 
 
@@ -67,10 +70,15 @@ def endpoint() -> str:
     return free_endpoint()
 
 
+@pytest.fixture(params=LOCK_MODES)
+def lock(request: pytest.FixtureRequest, tmp_path: Path) -> Lock:
+    return Lock.make(tmp_path / "lock", ["scout-1", "scout-2"], locked=request.param == "auth")
+
+
 @pytest.fixture
-def service(endpoint: str, tmp_path: Path) -> Iterator[FusionService]:
+def service(endpoint: str, tmp_path: Path, lock: Lock) -> Iterator[FusionService]:
     settings = FusionSettings(listen=[endpoint], db=tmp_path / "fusion.sqlite", commit_interval_s=0.05,
-                              resync_min_interval_s=0.1)
+                              resync_min_interval_s=0.1, **lock.server())
     with FusionService(settings) as svc:
         yield svc
 
@@ -84,10 +92,10 @@ def run_agent(node: AgentNode, grid: LocalGrid, rng: np.random.Generator, steps:
         time.sleep(0.005)
 
 
-def test_lossy_agents_converge_to_the_offline_merge(service: FusionService, endpoint: str) -> None:
+def test_lossy_agents_converge_to_the_offline_merge(service: FusionService, endpoint: str, lock: Lock) -> None:
     rng = np.random.default_rng(11)
     grids = [LocalGrid(MISSION, f"scout-{i}", epoch=1000 + i) for i in (1, 2)]
-    nodes = [node_for(endpoint, g.agent, g, fault_drop=0.3, fault_duplicate=0.1, fault_reorder=0.1,
+    nodes = [node_for(endpoint, g.agent, g, lock, fault_drop=0.3, fault_duplicate=0.1, fault_reorder=0.1,
                       fault_seed=i) for i, g in enumerate(grids)]
     with nodes[0], nodes[1]:
         assert wait_for(lambda: all(service.registry.is_online(MISSION, g.agent) for g in grids), 5.0)
@@ -103,7 +111,7 @@ def test_lossy_agents_converge_to_the_offline_merge(service: FusionService, endp
     assert wait_for(lambda: not service.registry.is_online(MISSION, "scout-1"), 5.0)
 
     # the queryables: applied list per agent, fused tiles with seq = tile version
-    with zenoh.open(zenoh.Config.from_json5(zenoh_config_json("client", connect=[endpoint]))) as client:
+    with zenoh.open(lock.client(endpoint, "scout-1")) as client:
         replies = [r.ok for r in client.get(keys.fused_applied(MISSION, "scout-1"), timeout=5.0) if r.ok]
         (applied,) = [codec.decode_as(s.payload.to_bytes(), AppliedList) for s in replies]
         assert sorted((tx, ty, seq) for _, tx, ty, seq in applied.applied) == grids[0].digest()
@@ -119,12 +127,12 @@ def test_lossy_agents_converge_to_the_offline_merge(service: FusionService, endp
         np.testing.assert_array_equal(tile.footholds, want.footholds)
 
 
-def test_server_restart_resyncs_from_live_digests(endpoint: str, tmp_path: Path) -> None:
+def test_server_restart_resyncs_from_live_digests(endpoint: str, tmp_path: Path, lock: Lock) -> None:
     rng = np.random.default_rng(12)
     settings = FusionSettings(listen=[endpoint], db=tmp_path / "fusion.sqlite", commit_interval_s=0.05,
-                              resync_min_interval_s=0.1)
+                              resync_min_interval_s=0.1, **lock.server())
     grid = LocalGrid(MISSION, "scout-1", epoch=2000)
-    node = node_for(endpoint, "scout-1", grid, fault_drop=0.2, fault_seed=3)
+    node = node_for(endpoint, "scout-1", grid, lock, fault_drop=0.2, fault_seed=3)
     first = FusionService(settings)
     first.start()
     try:
@@ -146,16 +154,16 @@ def test_server_restart_resyncs_from_live_digests(endpoint: str, tmp_path: Path)
 
 
 def test_restarted_agent_heals_what_its_previous_epoch_lost(
-        service: FusionService, endpoint: str, tmp_path: Path) -> None:
+        service: FusionService, endpoint: str, tmp_path: Path, lock: Lock) -> None:
     rng = np.random.default_rng(13)
     state_dir = tmp_path / "state"
     old = LocalGrid(MISSION, "scout-1", epoch=3000)
-    with node_for(endpoint, "scout-1", old, state_dir=state_dir, fault_drop_final=True) as node:
+    with node_for(endpoint, "scout-1", old, lock, state_dir=state_dir, fault_drop_final=True) as node:
         run_agent(node, old, rng, steps=4)
         feed(old, rng, t=10.0)
         assert node.shutdown(timeout_s=0.0) != []  # last deltas dropped, no time to heal them
     new = LocalGrid(MISSION, "scout-1", epoch=3001)
-    with node_for(endpoint, "scout-1", new, state_dir=state_dir) as node:
+    with node_for(endpoint, "scout-1", new, lock, state_dir=state_dir) as node:
         assert node.held.epochs  # the old epoch is served from disk
         run_agent(node, new, rng, steps=3)
         assert node.shutdown(timeout_s=15.0) == []
