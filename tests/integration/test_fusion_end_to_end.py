@@ -3,11 +3,15 @@
 of their deltas dropped plus duplicates and reordering. Once the agents have stopped gracefully, the
 fused map — read through the fused/tile queryable and again from the SQLite store — equals the offline
 merge of the agents' local grids (``--out``). Two more runs check the graceful flush after SIGTERM and an
-agent restarted with the same ``--state-dir`` healing what its previous epoch lost."""
+agent restarted with the same ``--state-dir`` healing what its previous epoch lost. Each runs open and
+locked: with ``--auth`` the router process carries the policy ``python -m fusion_server.zenoh_acl`` writes
+for a zenohd (the same access control engine), the server joins it as user ``fusion``, every scout
+authenticates as itself."""
 
 from __future__ import annotations
 
 import contextlib
+import json
 import math
 import os
 import signal
@@ -23,15 +27,18 @@ import httpx
 import pytest
 import zenoh
 from polling import wait_for
+from zenoh_lock import LOCK_MODES, SERVER_USER, Lock
 
 from agent.grid import LocalGrid, merge_grids
 from agent.kinematics import RobotModel
 from agent.proprio_log import write_log
 from agent.synthetic import TrotSpec, trot_frames
+from fusion_server.auth_file import load_auth_file
 from fusion_server.fused_map import MissionMap
 from fusion_server.service import FusionService
 from fusion_server.settings import FusionSettings
 from fusion_server.store import Store
+from fusion_server.zenoh_acl import users_dictionary, write_private, zenohd_config
 from schemas import codec, keys
 from schemas.messages import AppliedList, TileState
 from schemas.testing import assert_tile_close
@@ -44,8 +51,7 @@ MISSION = "e2e"
 BIN = Path(sys.executable).parent
 ROUTER = """
 import sys, zenoh
-from schemas.zenoh_config import zenoh_config_json
-with zenoh.open(zenoh.Config.from_json5(zenoh_config_json("router", listen=[sys.argv[1]]))):
+with open(sys.argv[1], encoding="utf-8") as f, zenoh.open(zenoh.Config.from_json5(f.read())):
     print("ready", flush=True)
     sys.stdin.read()
 """
@@ -83,10 +89,15 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return out
 
 
-def agent_cmd(endpoint: str, agent: str, log: Path, out: Path, *extra: str) -> list[str]:
+@pytest.fixture(params=LOCK_MODES)
+def lock(request: pytest.FixtureRequest, tmp_path: Path) -> Lock:
+    return Lock.make(tmp_path / "lock", list(ROUTES), locked=request.param == "auth")
+
+
+def agent_cmd(endpoint: str, agent: str, log: Path, out: Path, lock: Lock, *extra: str) -> list[str]:
     return [str(BIN / "scout-agent"), "--mission", MISSION, "--agent", agent, "--robot", "laikago",
             "--connect", endpoint, "--proprio", str(log), "--out", str(out), "--publish-period", "0.2",
-            "--status-period", "0.25", "--log-level", "INFO", *extra]
+            "--status-period", "0.25", "--log-level", "INFO", *lock.scout_flags(), *extra]
 
 
 def start_agent(cmd: list[str]) -> subprocess.Popen[str]:
@@ -110,9 +121,8 @@ def assert_tiles_equal(got: dict[tuple[int, int], TileData], want: dict[tuple[in
         assert_tile_close(got[tile], w, where=str(tile))
 
 
-def fused_by_query(endpoint: str) -> dict[tuple[int, int], TileData]:
-    conf = zenoh.Config.from_json5(zenoh_config_json("client", connect=[endpoint]))
-    with zenoh.open(conf) as session:
+def fused_by_query(endpoint: str, lock: Lock) -> dict[tuple[int, int], TileData]:
+    with zenoh.open(lock.client(endpoint, "scout-1")) as session:
         replies = list(session.get(keys.fused_tiles_all(MISSION), timeout=10.0))
     states = [codec.decode_as(r.ok.payload.to_bytes(), TileState) for r in replies if r.ok is not None]
     assert all(s.agent == "fused" and s.epoch == 0 for s in states)
@@ -127,11 +137,11 @@ def fused_from_store(db: Path) -> dict[tuple[int, int], TileData]:
     return {tile: data for tile in mm.tiles() if (data := mm.fused_tile(*tile)) is not None}
 
 
-def server_answers(endpoint: str) -> bool:
-    """True once a fusion server answers its applied queryable (it replies even for unknown agents)."""
-    conf = zenoh.Config.from_json5(zenoh_config_json("client", connect=[endpoint]))
-    with zenoh.open(conf) as session:
-        for reply in session.get(keys.fused_applied(MISSION, "nobody"), timeout=1.0):
+def server_answers(endpoint: str, lock: Lock) -> bool:
+    """True once a fusion server answers its applied queryable (it replies even for unknown agents; asked
+    as scout-1, the one applied list scout-1 may read when locked)."""
+    with zenoh.open(lock.client(endpoint, "scout-1")) as session:
+        for reply in session.get(keys.fused_applied(MISSION, "scout-1"), timeout=1.0):
             if reply.ok is not None:
                 codec.decode_as(reply.ok.payload.to_bytes(), AppliedList)
                 return True
@@ -149,9 +159,9 @@ def committed_agents(db: Path) -> set[str]:
         return set()
 
 
-def registry_counters(http_port: int) -> dict[str, float]:
+def registry_counters(http_port: int, lock: Lock) -> dict[str, float]:
     """The server's registry counters from its Prometheus ``/metrics``."""
-    text = httpx.get(f"http://127.0.0.1:{http_port}/metrics", timeout=10.0).text
+    text = httpx.get(f"http://127.0.0.1:{http_port}/metrics", timeout=10.0, headers=lock.http_headers()).text
     out = {}
     for line in text.splitlines():
         if line.startswith('scoutmap_registry_events_total{counter="'):
@@ -161,9 +171,18 @@ def registry_counters(http_port: int) -> dict[str, float]:
 
 
 @pytest.fixture
-def router() -> Iterator[str]:
+def router(lock: Lock, tmp_path: Path) -> Iterator[str]:
+    """A router process: open, or with the zenohd config of a locked network (its users file 0600)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    proc = subprocess.Popen([sys.executable, "-c", ROUTER, endpoint], env=clean_env(), text=True,
+    config = tmp_path / "router.json5"
+    if lock.locked:
+        assert lock.auth_file is not None
+        auth = load_auth_file(lock.auth_file)
+        users = write_private(tmp_path / "router-users", users_dictionary(auth))
+        config.write_text(json.dumps(zenohd_config(auth, users, servers=[SERVER_USER], listen=[endpoint])))
+    else:
+        config.write_text(zenoh_config_json("router", listen=[endpoint]))
+    proc = subprocess.Popen([sys.executable, "-c", ROUTER, str(config)], env=clean_env(), text=True,
                             stdin=subprocess.PIPE, stdout=subprocess.PIPE)
     try:
         assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
@@ -173,26 +192,28 @@ def router() -> Iterator[str]:
         proc.communicate(timeout=10)
 
 
-def start_fusion_server(endpoint: str, db: Path, log: Path, http_port: int) -> subprocess.Popen[bytes]:
-    """``fusion-server`` as a client of the router; its output goes to ``log`` (no pipe to fill)."""
+def start_fusion_server(endpoint: str, db: Path, log: Path, http_port: int, lock: Lock) -> subprocess.Popen[bytes]:
+    """``fusion-server`` as a client of the router (user ``fusion`` when locked); its output goes to
+    ``log`` (no pipe to fill)."""
     cmd = [str(BIN / "fusion-server"), "--connect", endpoint, "--http", f"127.0.0.1:{http_port}",
-           "--db", str(db), "--log-level", "warning"]
+           "--db", str(db), "--log-level", "warning", *lock.server_flags(joins_routers=True)]
     env = clean_env(SCOUTMAP_COMMIT_INTERVAL_S="0.1", SCOUTMAP_RESYNC_MIN_INTERVAL_S="0.2")
     with log.open("ab") as sink:
         proc = subprocess.Popen(cmd, env=env, stdout=sink, stderr=subprocess.STDOUT)
-    if not wait_for(lambda: proc.poll() is not None or server_answers(endpoint), 30.0) or proc.poll() is not None:
+    if not wait_for(lambda: proc.poll() is not None or server_answers(endpoint, lock), 30.0) or proc.poll() is not None:
         proc.kill()
         proc.wait(10)
         pytest.fail(f"fusion-server did not come up: {log.read_text()[-2000:]}")
     return proc
 
 
-def test_three_lossy_agents_and_a_killed_server_converge(router: str, logs: dict[str, Path], tmp_path: Path) -> None:
+def test_three_lossy_agents_and_a_killed_server_converge(router: str, logs: dict[str, Path], tmp_path: Path,
+                                                          lock: Lock) -> None:
     db, server_log, http_port = tmp_path / "fusion.sqlite", tmp_path / "fusion-server.log", free_port()
-    server = start_fusion_server(router, db, server_log, http_port)
+    server = start_fusion_server(router, db, server_log, http_port, lock)
     try:
         agents = {
-            agent: start_agent(agent_cmd(router, agent, log, tmp_path / agent, "--realtime",
+            agent: start_agent(agent_cmd(router, agent, log, tmp_path / agent, lock, "--realtime",
                                          "--state-dir", str(tmp_path / "state"), "--flush-timeout", "25",
                                          "--fault-drop", "0.3", "--fault-duplicate", "0.1",
                                          "--fault-reorder", "0.1", "--fault-seed", str(i)))
@@ -203,14 +224,14 @@ def test_three_lossy_agents_and_a_killed_server_converge(router: str, logs: dict
         server.send_signal(signal.SIGKILL)
         server.wait(10)
         time.sleep(0.5)  # deltas published now reach no fusion server at all
-        server = start_fusion_server(router, db, server_log, http_port)
+        server = start_fusion_server(router, db, server_log, http_port, lock)
         outputs = {agent: finish(proc) for agent, proc in agents.items()}
         for agent, out in outputs.items():
             assert "missing_on_server=0" in out, f"{agent}: {out[-2000:]}"
         want = merge_grids(load_grid(tmp_path / agent) for agent in logs)
         assert len(want) >= 4  # the routes cross tile borders
-        assert_tiles_equal(fused_by_query(router), want)
-        counters = registry_counters(http_port)  # of the restarted server
+        assert_tiles_equal(fused_by_query(router, lock), want)
+        counters = registry_counters(http_port, lock)  # of the restarted server
         assert counters.get("store_restored", 0) > 0  # it rebuilt what the killed one had committed
         assert counters.get("resync_applied", 0) > 0 and counters.get("deltas_gap", 0) > 0
         server.send_signal(signal.SIGTERM)  # graceful: final group commit
@@ -223,11 +244,11 @@ def test_three_lossy_agents_and_a_killed_server_converge(router: str, logs: dict
 
 
 @pytest.fixture
-def fusion(tmp_path: Path) -> Iterator[tuple[str, FusionService]]:
+def fusion(tmp_path: Path, lock: Lock) -> Iterator[tuple[str, FusionService]]:
     """An in-process fusion server that is also the router (faster than a subprocess)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     settings = FusionSettings(listen=[endpoint], db=tmp_path / "inproc.sqlite", commit_interval_s=0.1,
-                              resync_min_interval_s=0.2)
+                              resync_min_interval_s=0.2, **lock.server())
     with FusionService(settings) as service:
         yield endpoint, service
 
@@ -240,9 +261,9 @@ def fused_in(service: FusionService) -> dict[tuple[int, int], TileData]:
 
 
 def test_sigterm_after_the_last_deltas_were_dropped_still_delivers_them(
-        fusion: tuple[str, FusionService], logs: dict[str, Path], tmp_path: Path) -> None:
+        fusion: tuple[str, FusionService], logs: dict[str, Path], tmp_path: Path, lock: Lock) -> None:
     endpoint, service = fusion
-    proc = start_agent(agent_cmd(endpoint, "scout-1", logs["scout-1"], tmp_path / "out", "--realtime",
+    proc = start_agent(agent_cmd(endpoint, "scout-1", logs["scout-1"], tmp_path / "out", lock, "--realtime",
                                  "--fault-drop-final", "--flush-timeout", "20"))
     assert wait_for(lambda: service.registry.counters["deltas_applied"] >= 3, 30.0)
     proc.send_signal(signal.SIGTERM)
@@ -256,15 +277,15 @@ def test_sigterm_after_the_last_deltas_were_dropped_still_delivers_them(
 
 
 def test_restarted_agent_heals_what_its_previous_epoch_lost(
-        fusion: tuple[str, FusionService], logs: dict[str, Path], tmp_path: Path) -> None:
+        fusion: tuple[str, FusionService], logs: dict[str, Path], tmp_path: Path, lock: Lock) -> None:
     endpoint, service = fusion
     state = tmp_path / "state"
-    first = finish(start_agent(agent_cmd(endpoint, "scout-2", logs["scout-2"], tmp_path / "first",
+    first = finish(start_agent(agent_cmd(endpoint, "scout-2", logs["scout-2"], tmp_path / "first", lock,
                                          "--state-dir", str(state), "--fault-drop-final", "--fault-drop", "0.3",
                                          "--flush-timeout", "0")))
     assert "missing_on_server=0" not in first  # it stopped without healing its losses
     old = load_grid(tmp_path / "first")
-    finish(start_agent(agent_cmd(endpoint, "scout-2", logs["scout-3"], tmp_path / "second", "--realtime",
+    finish(start_agent(agent_cmd(endpoint, "scout-2", logs["scout-3"], tmp_path / "second", lock, "--realtime",
                                  "--state-dir", str(state), "--flush-timeout", "20")))
     new = load_grid(tmp_path / "second")
     assert new.epoch != old.epoch

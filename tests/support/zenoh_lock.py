@@ -30,6 +30,8 @@ class Lock:
     auth_file: Path | None = None
     password_file: Path | None = None
     passwords: dict[str, str] = field(default_factory=dict, repr=False)
+    rest_token: str | None = field(default=None, repr=False)
+    """An admin REST token of the auth file (for the tests' HTTP reads of a locked server)."""
 
     @property
     def locked(self) -> bool:
@@ -42,11 +44,12 @@ class Lock:
         folder.mkdir(parents=True, exist_ok=True)
         passwords = {name: secrets.token_urlsafe(16) for name in (*agents, SERVER_USER)}
         users = "".join(f'"{name}" = "{pw}"\n' for name, pw in passwords.items())
+        token = secrets.token_urlsafe(24)
         auth = folder / "auth.toml"
-        auth.write_text(f"[zenoh.users]\n{users}", encoding="utf-8")
+        auth.write_text(f'[zenoh.users]\n{users}\n[rest.tokens]\n"{token}" = "admin"\n', encoding="utf-8")
         lines = folder / "zenoh-passwords"
         lines.write_text("".join(f"{name}:{pw}\n" for name, pw in passwords.items()), encoding="utf-8")
-        return cls(auth, lines, passwords)
+        return cls(auth, lines, passwords, token)
 
     def server(self, *, joins_routers: bool = False) -> dict[str, Any]:
         """FusionSettings keywords: ``auth`` (and the server's own credentials when it is a client)."""
@@ -62,6 +65,17 @@ class Lock:
     def scout_flags(self) -> list[str]:
         """The same for a ``scout-agent`` command line."""
         return ["--zenoh-password-file", str(self.password_file)] if self.locked else []
+
+    def server_flags(self, *, joins_routers: bool = False) -> list[str]:
+        """The same for a ``fusion-server`` command line."""
+        flags: list[str] = []
+        for name, value in self.server(joins_routers=joins_routers).items():
+            flags += [f"--{name.replace('_', '-')}", str(value)]
+        return flags
+
+    def http_headers(self) -> dict[str, str]:
+        """The bearer header of the admin token when locked (REST reads need a token then)."""
+        return {"Authorization": f"Bearer {self.rest_token}"} if self.rest_token else {}
 
     def credentials(self, user: str) -> Credentials | None:
         return Credentials(user, self.passwords[user]) if self.locked else None
