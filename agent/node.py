@@ -146,7 +146,9 @@ class AgentNode:
         try:
             session = self._stack.enter_context(zenoh.open(cfg))
         except zenoh.ZError as err:
-            raise SettingsError(f"cannot connect to {self.settings.connect}: {err}") from None
+            who = (f" as zenoh user {self.settings.zenoh_user or self.agent} (a wrong password or an unknown "
+                   "user is refused)" if self.settings.zenoh_password_file is not None else "")
+            raise SettingsError(f"cannot connect to {self.settings.connect}{who}: {err}") from None
         self._session = session
         self._stack.enter_context(contextlib.closing(_Undeclare(
             session.liveliness().declare_token(keys.agent_token(self.mission, self.agent)))))
