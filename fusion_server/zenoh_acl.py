@@ -41,7 +41,7 @@ from fusion_server.auth_file import AuthFile, load_auth_file
 from fusion_server.errors import SettingsError
 from fusion_server.settings import FusionSettings
 from schemas import keys
-from schemas.zenoh_config import ZenohSecurityError, dictionary_text
+from schemas.zenoh_config import TlsFiles, ZenohSecurityError, dictionary_text, tls_section
 
 Rule = dict[str, Any]
 
@@ -118,6 +118,10 @@ def router_rules(user: str) -> list[Rule]:
              "messages": list(ALL_MESSAGES), "key_exprs": [_root("**")]}]
 
 
+ROUTER_CERTS = "router-certs"
+"""Id of the subject and rule of the routers known by their TLS certificate's common name."""
+
+
 @dataclass(frozen=True)
 class Roles:
     """Who is who among the auth file's users: the server's and routers' users, every other a scout."""
@@ -125,9 +129,14 @@ class Roles:
     scouts: tuple[str, ...]
     servers: tuple[str, ...] = ()
     routers: tuple[str, ...] = ()
+    router_cns: tuple[str, ...] = ()
+    """Common names of the peer routers' certificates (mutual TLS between routers): the router that dials
+    a link authenticates with its password, but the router it dials is known to it only by certificate,
+    so a mesh under default deny needs these on both sides."""
 
     @classmethod
-    def of(cls, users: Iterable[str], servers: Collection[str] = (), routers: Collection[str] = ()) -> Roles:
+    def of(cls, users: Iterable[str], servers: Collection[str] = (), routers: Collection[str] = (),
+           router_cns: Collection[str] = ()) -> Roles:
         users = sorted(users)
         missing = sorted((set(servers) | set(routers)) - set(users))
         if missing:
@@ -136,7 +145,8 @@ class Roles:
         if both:
             raise SettingsError(f"zenoh users {both} cannot be both server and router")
         return cls(scouts=tuple(u for u in users if u not in servers and u not in routers),
-                   servers=tuple(sorted(servers)), routers=tuple(sorted(routers)))
+                   servers=tuple(sorted(servers)), routers=tuple(sorted(routers)),
+                   router_cns=tuple(sorted(router_cns)))
 
 
 def access_control(roles: Roles) -> dict[str, Any]:
@@ -151,6 +161,11 @@ def access_control(roles: Roles) -> dict[str, Any]:
             subject = f"user-{user}"
             subjects.append({"id": subject, "usernames": [user]})
             policies.append({"id": f"policy-{user}", "rules": [r["id"] for r in own], "subjects": [subject]})
+    if roles.router_cns:
+        rule = {**router_rules("certs")[0], "id": ROUTER_CERTS}
+        rules.append(rule)
+        subjects.append({"id": ROUTER_CERTS, "cert_common_names": list(roles.router_cns)})
+        policies.append({"id": ROUTER_CERTS, "rules": [ROUTER_CERTS], "subjects": [ROUTER_CERTS]})
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
 
@@ -214,11 +229,27 @@ def check_zenoh_security(settings: FusionSettings) -> None:
 
 
 def zenohd_config(auth: AuthFile, users_file: Path, *, servers: Collection[str], routers: Collection[str] = (),
-                  listen: Sequence[str] = (), connect: Sequence[str] = ()) -> dict[str, Any]:
-    """A complete zenohd config (JSON) equivalent to the embedded router's, for ``--connect`` setups."""
-    cfg: dict[str, Any] = {"mode": "router", "scouting": {"multicast": {"enabled": False}},
-                           "transport": {"auth": {"usrpwd": {"dictionary_file": str(users_file)}}},
-                           "access_control": access_control(Roles.of(auth.zenoh.users, servers, routers))}
+                  router_cns: Collection[str] = (), listen: Sequence[str] = (), connect: Sequence[str] = (),
+                  dial_as: str | None = None, tls: TlsFiles | None = None) -> dict[str, Any]:
+    """A complete zenohd config (JSON) equivalent to the embedded router's, for ``--connect`` setups.
+
+    ``dial_as``: the user (of the auth file) this router authenticates as on the routers it connects to
+    (the config then holds that password: keep it private). ``tls``: its certificate, key and CA for
+    ``tls/`` endpoints, mutual TLS between routers when ``tls.mtls``.
+    """
+    usrpwd: dict[str, str] = {"dictionary_file": str(users_file)}
+    if dial_as is not None:
+        if dial_as not in auth.zenoh.users:
+            raise SettingsError(f"zenoh user {dial_as!r} is not in the auth file's [zenoh.users]")
+        usrpwd.update(user=dial_as, password=auth.zenoh.users[dial_as].get_secret_value())
+    transport: dict[str, Any] = {"auth": {"usrpwd": usrpwd}}
+    if tls is not None:
+        try:
+            transport["link"] = {"tls": tls_section(tls, listening=bool(listen), connecting=bool(connect))}
+        except ZenohSecurityError as err:
+            raise SettingsError(str(err)) from None
+    cfg: dict[str, Any] = {"mode": "router", "scouting": {"multicast": {"enabled": False}}, "transport": transport,
+                           "access_control": access_control(Roles.of(auth.zenoh.users, servers, routers, router_cns))}
     if listen:
         cfg["listen"] = {"endpoints": list(listen)}
     if connect:
@@ -233,6 +264,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--server-user", action="append", default=[], required=True,
                    help="user of the fusion server (its --zenoh-user; repeatable)")
     p.add_argument("--router-user", action="append", default=[], help="user of a peer router (repeatable)")
+    p.add_argument("--router-cn", action="append", default=[],
+                   help="common name of a peer router's TLS certificate (repeatable; mutual TLS between routers)")
+    p.add_argument("--dial-as", metavar="USER", help="user this router authenticates as on the routers it connects to")
+    p.add_argument("--tls-cert", type=Path, help="this router's PEM certificate")
+    p.add_argument("--tls-key", type=Path, help="its private key")
+    p.add_argument("--tls-ca", type=Path, help="the CA of the peers' certificates")
+    p.add_argument("--tls-mtls", action="store_true", help="mutual TLS (needed for --router-cn)")
     p.add_argument("--listen", action="append", default=[], help="zenohd listen endpoint (repeatable)")
     p.add_argument("--connect", action="append", default=[], help="zenohd connect endpoint (repeatable)")
     p.add_argument("--users-file", type=Path, required=True,
@@ -241,8 +279,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = p.parse_args(argv)
     try:
         auth = load_auth_file(args.auth)
+        tls = None
+        if args.tls_cert or args.tls_ca:
+            tls = TlsFiles(cert=args.tls_cert, key=args.tls_key, ca=args.tls_ca, mtls=args.tls_mtls)
         cfg = zenohd_config(auth, args.users_file.resolve(), servers=args.server_user, routers=args.router_user,
-                            listen=args.listen, connect=args.connect)
+                            router_cns=args.router_cn, listen=args.listen, connect=args.connect,
+                            dial_as=args.dial_as, tls=tls)
         write_private(args.users_file, users_dictionary(auth))
     except SettingsError as err:
         print(f"zenoh_acl: {err}", file=sys.stderr)
@@ -250,8 +292,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     text = json.dumps(cfg, indent=2) + "\n"
     if args.out is None:
         sys.stdout.write(text)
-    else:
-        args.out.write_text(text, encoding="utf-8")
+    else:  # private: with --dial-as it holds this router's password
+        write_private(args.out, text)
     return 0
 
 

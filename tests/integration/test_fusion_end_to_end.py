@@ -219,8 +219,9 @@ def test_three_lossy_agents_and_a_killed_server_converge(router: str, logs: dict
                                          "--fault-reorder", "0.1", "--fault-seed", str(i)))
             for i, (agent, log) in enumerate(logs.items())
         }
-        # mid-run, once the store holds something of every agent: kill the server without warning
-        assert wait_for(lambda: committed_agents(db) == set(logs), 30.0)
+        # mid-run, once the store holds something of every agent: kill the server without warning (60 s:
+        # three agent processes take over 20 s to start on a loaded 2-core machine)
+        assert wait_for(lambda: committed_agents(db) == set(logs), 60.0)
         server.send_signal(signal.SIGKILL)
         server.wait(10)
         time.sleep(0.5)  # deltas published now reach no fusion server at all
