@@ -32,13 +32,22 @@ from fusion_server.auth_file import load_auth_file
 from fusion_server.errors import SettingsError
 from fusion_server.service import FusionService
 from fusion_server.settings import FusionSettings
-from fusion_server.zenoh_acl import Roles, access_control, scout_rules, server_rules, users_dictionary, write_private
+from fusion_server.zenoh_acl import (
+    Roles,
+    access_control,
+    scout_rules,
+    server_rules,
+    users_dictionary,
+    write_private,
+    zenohd_config,
+)
 from schemas import codec, keys
 from schemas.limits import STATS_LAYERS
 from schemas.messages import AgentStatus, Pose, TileDelta, TileState, Twist
 from schemas.testing import assert_tile_close
 from schemas.zenoh_config import (
     Credentials,
+    TlsFiles,
     ZenohSecurity,
     ZenohSecurityError,
     read_password,
@@ -109,6 +118,27 @@ def test_roles_and_policy_shape() -> None:
         Roles.of(["scout-1"], servers=["ghost"])
 
 
+def test_zenohd_config_of_a_mesh_router(tmp_path: Path) -> None:
+    lock = Lock.make(tmp_path / "lock", ["scout-1", "router-edge"], locked=True)
+    auth = load_auth_file(lock.auth_file)  # type: ignore[arg-type]
+    tls = TlsFiles(cert=tmp_path / "r.pem", key=tmp_path / "r.key", ca=tmp_path / "ca.pem", mtls=True)
+    cfg = zenohd_config(auth, tmp_path / "users", servers=[SERVER_USER], routers=["router-edge"],
+                        router_cns=["scoutmap-router"], listen=["tcp/0.0.0.0:7447"],
+                        connect=["tls/core:7448"], dial_as="router-edge", tls=tls)
+    usrpwd = cfg["transport"]["auth"]["usrpwd"]
+    assert usrpwd["user"] == "router-edge" and usrpwd["password"] == lock.passwords["router-edge"]
+    link = cfg["transport"]["link"]["tls"]
+    assert link["enable_mtls"] is True and link["connect_certificate"] == str(tls.cert)
+    acl = cfg["access_control"]
+    by_cn = [s for s in acl["subjects"] if "cert_common_names" in s]
+    assert by_cn == [{"id": "router-certs", "cert_common_names": ["scoutmap-router"]}]
+    (rule,) = [r for r in acl["rules"] if r["id"] == "router-certs"]
+    assert set(rule["flows"]) == {"ingress", "egress"} and rule["key_exprs"] == ["scoutmap/**"]
+    zenoh.Config.from_json5(json.dumps(cfg))  # Zenoh accepts every key
+    with pytest.raises(SettingsError, match="not in the auth file"):
+        zenohd_config(auth, tmp_path / "users", servers=[SERVER_USER], dial_as="router-ghost")
+
+
 # ---- secrets: files, never flags, never in messages ---------------------------------------------------
 
 def test_password_files(tmp_path: Path) -> None:
@@ -140,6 +170,10 @@ def test_settings_refuse_options_that_cannot_work(tmp_path: Path) -> None:
         ZenohSecurity(zenoh_user="fusion").credentials()
     with pytest.raises(ValueError, match="must be the agent name"):
         AgentSettings.explicit(agent="scout-1", zenoh_user="scout-2")
+    client_without_cert = AgentSettings.explicit(agent="scout-1", tls_ca=tmp_path / "ca.pem", tls_mtls=True,
+                                                 connect=["tls/127.0.0.1:7447"])
+    with pytest.raises(AgentSettingsError, match="tls_mtls on a connecting session needs tls_cert"):
+        AgentNode(client_without_cert, LocalGrid("mission", "scout-1", epoch=1)).open()
 
 
 def test_config_sections_are_accepted_by_zenoh(tmp_path: Path) -> None:
