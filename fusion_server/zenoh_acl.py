@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import os
 import sys
 import tempfile
 from collections.abc import Collection, Iterable, Iterator, Sequence
@@ -41,7 +40,7 @@ from fusion_server.auth_file import AuthFile, load_auth_file
 from fusion_server.errors import SettingsError
 from fusion_server.settings import FusionSettings
 from schemas import keys
-from schemas.zenoh_config import TlsFiles, ZenohSecurityError, dictionary_text, tls_section
+from schemas.zenoh_config import TlsFiles, ZenohSecurityError, dictionary_text, tls_section, write_private
 
 Rule = dict[str, Any]
 
@@ -176,15 +175,6 @@ def users_dictionary(auth: AuthFile) -> str:
         return dictionary_text({u: pw.get_secret_value() for u, pw in auth.zenoh.users.items()})
     except ZenohSecurityError as err:
         raise SettingsError(f"auth file: {err}") from None
-
-
-def write_private(path: Path, text: str) -> Path:
-    """Write ``text`` to ``path`` readable by its owner only (created 0600, never world-readable)."""
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w", encoding="utf-8") as f:
-        f.write(text)
-    os.chmod(path, 0o600)
-    return path
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ the machine through ``ps``).
 from __future__ import annotations
 
 import json
+import os
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -153,6 +154,16 @@ def dictionary_text(users: Mapping[str, str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def write_private(path: Path, text: str) -> Path:
+    """Write ``text`` to ``path`` readable by its owner only (created 0600, never world-readable even for
+    a moment): users dictionaries, password files, router configs holding a password."""
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w", encoding="utf-8") as f:
+        f.write(text)
+    os.chmod(path, 0o600)
+    return Path(path)
+
+
 def tls_section(tls: TlsFiles, listening: bool, connecting: bool) -> dict[str, object]:
     """Zenoh's ``transport/link/tls``: the CA verifies the other side, the certificate is shown on
     listeners, and on connections too under mutual TLS."""
@@ -230,4 +241,5 @@ def secured_config_json(
 
 
 __all__ = ["Credentials", "TlsFiles", "ZenohMode", "ZenohSecurity", "ZenohSecurityError", "dictionary_text",
-           "read_password", "secured_config_json", "tls_section", "zenoh_config_json"]
+           "read_password", "secured_config_json", "tls_section", "write_private",
+           "zenoh_config_json"]

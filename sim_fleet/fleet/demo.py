@@ -13,7 +13,6 @@ is printed: the console names the files.
 
 from __future__ import annotations
 
-import os
 import secrets
 import signal
 import subprocess
@@ -27,11 +26,12 @@ import httpx
 from rich.console import Console
 from rich.table import Table
 
+from schemas.zenoh_config import write_private
 from sim_fleet.fleet.job import ScoutJob
 from sim_fleet.fleet.pool import run_fleet, write_summary
 from sim_fleet.plots import plot_run
 from sim_fleet.report import print_run_table
-from sim_fleet.settings import SimSettings
+from sim_fleet.settings import SimSettings, scout_agent
 from sim_fleet.terrains.friction import field_params
 from sim_fleet.terrains.registry import make_terrain
 
@@ -53,22 +53,14 @@ class DemoSecrets:
     rest_token: str = field(repr=False)
 
 
-def _private(path: Path, text: str) -> Path:
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    with os.fdopen(fd, "w", encoding="utf-8") as f:
-        f.write(text)
-    os.chmod(path, 0o600)
-    return path
-
-
 def write_demo_secrets(out: Path, agents: list[str]) -> DemoSecrets:
     """Random passwords for ``agents`` and an admin REST token, in ``out`` (0600 files)."""
     passwords = {agent: secrets.token_urlsafe(24) for agent in agents}
     token = secrets.token_urlsafe(32)
     users = "".join(f'"{agent}" = "{pw}"\n' for agent, pw in passwords.items())
-    auth = _private(out / "auth.toml", f"[zenoh.users]\n{users}\n[rest]\npublic_read = false\n"
+    auth = write_private(out / "auth.toml", f"[zenoh.users]\n{users}\n[rest]\npublic_read = false\n"
                                        f'[rest.tokens]\n"{token}" = "admin"\n')
-    lines = _private(out / "zenoh-passwords", "".join(f"{a}:{pw}\n" for a, pw in passwords.items()))
+    lines = write_private(out / "zenoh-passwords", "".join(f"{a}:{pw}\n" for a, pw in passwords.items()))
     return DemoSecrets(auth, lines, token)
 
 
@@ -156,7 +148,7 @@ def main(settings: SimSettings, keep_serving: bool = False, out: Path | None = N
     terrain.export_truth(out)
     locked: DemoSecrets | None = None
     if secure:
-        locked = write_demo_secrets(out, [settings.scout_job_fields(i)["agent"] for i in range(settings.scouts)])
+        locked = write_demo_secrets(out, [scout_agent(i) for i in range(settings.scouts)])
         settings = settings.model_copy(update={"zenoh_password_file": locked.password_file})
         console.print(f"[bold]secure:[/bold] Zenoh users and the admin REST token in {locked.auth_file} "
                       f"(the scouts' passwords in {locked.password_file})")
