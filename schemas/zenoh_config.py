@@ -64,6 +64,7 @@ class ZenohSecurity(BaseModel):
 
     @model_validator(mode="after")
     def _pairs(self) -> ZenohSecurity:
+        """Refuse at start what Zenoh would refuse only at connect time, with a less helpful message."""
         if (self.tls_cert is None) != (self.tls_key is None):
             raise ValueError("tls_cert and tls_key go together (a certificate needs its key)")
         if self.tls_mtls and self.tls_ca is None:
