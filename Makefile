@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean zenohd
+.PHONY: demo test lint bench clean zenohd cluster
 
 $(STAMP): pyproject.toml setup.py
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -29,6 +29,12 @@ bench: $(STAMP)
 
 zenohd:  ## the real Zenoh router, built once into ~/.cache/scoutmap (deploy/zenohd.py)
 	$(PY) -m deploy.zenohd build
+
+# docker-compose.yml's topology as plain processes (deploy/cluster.py): two meshed zenohd, PostgreSQL, two fusion
+# replicas, scouts; until Ctrl-C. Options: make cluster CLUSTER_ARGS="--duration-s 120 --scouts 2"
+CLUSTER_ARGS ?=
+cluster: $(STAMP)
+	$(BIN)/python -m deploy.cluster $(CLUSTER_ARGS)
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
