@@ -14,6 +14,7 @@ other).
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import time
@@ -187,8 +188,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with running(options) as cluster:
             print(cluster.describe(), flush=True)
-            print("cluster ready" + (f" for {args.duration_s:g} s" if args.duration_s else "; Ctrl-C to stop"),
-                  flush=True)
+            until = f"for {args.duration_s:g} s" if args.duration_s else "until Ctrl-C"
+            print(f"cluster ready (pid {os.getpid()}), {until}", flush=True)
             fleet_reported = False
             while args.duration_s is None or time.monotonic() - started < args.duration_s:
                 for replica in cluster.replicas.values():

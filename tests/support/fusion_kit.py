@@ -1,0 +1,194 @@
+"""Real ScoutMap processes for the integration suites over routers: synthetic trot logs, ``scout-agent``
+replaying them, ``fusion-server`` replicas as Zenoh clients, and what the tests read back (the fused map
+of each replica through the fused/tile queryable, the offline merge, counters).
+
+The same moves as tests/integration/test_fusion_end_to_end.py, written once here so that the mesh, fault
+matrix and cluster suites (and the security work, which reruns them with ``--auth``) share them.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import socket
+import sys
+from collections import defaultdict
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import httpx
+import zenoh
+from polling import wait_for
+
+from agent.grid import LocalGrid, merge_grids
+from agent.kinematics import RobotModel
+from agent.proprio_log import write_log
+from agent.synthetic import TrotSpec, trot_frames
+from deploy.process import ManagedProcess, ProcessFailed, log_tail
+from schemas import codec, keys
+from schemas.messages import AppliedList, TileState
+from schemas.testing import assert_tile_close
+from schemas.tile import TileData
+from schemas.zenoh_config import zenoh_config_json
+
+BIN = Path(sys.executable).parent
+ROUTES = {  # start (m) and heading (rad): every route crosses tile borders (x = 0 or y = 0)
+    "scout-1": ((-1.5, 0.1), 0.0),
+    "scout-2": ((0.4, -1.5), math.pi / 2),
+    "scout-3": ((1.2, 1.2), 0.75 * math.pi),
+}
+Tiles = dict[tuple[int, int], TileData]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def clean_env(**extra: str) -> dict[str, str]:
+    """This environment without any ``SCOUTMAP_*`` setting of the caller's, plus ``extra``."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("SCOUTMAP_")}
+    env.update(extra)
+    return env
+
+
+def write_trot_logs(folder: Path, mission: str, duration_s: float, agents: Sequence[str] = tuple(ROUTES)
+                    ) -> dict[str, Path]:
+    """One synthetic trot log per agent (500 Hz, 0.5 m/s along its route of :data:`ROUTES`)."""
+    robot = RobotModel.load("laikago")
+    folder.mkdir(parents=True, exist_ok=True)
+    out = {}
+    for agent in agents:
+        start, heading = ROUTES[agent]
+        frames = trot_frames(robot, TrotSpec(duration_s=duration_s, mission=mission, agent=agent, speed_mps=0.5,
+                                             start_xy_m=start, heading_rad=heading))
+        out[agent] = folder / f"{agent}.proprio"
+        write_log(out[agent], frames)
+    return out
+
+
+def agent_process(folder: Path, endpoint: str, mission: str, agent: str, log: Path, *extra: str,
+                  name: str | None = None) -> ManagedProcess:
+    """``scout-agent`` replaying ``log`` in real time through ``endpoint``; its grid goes to
+    ``folder/<name>/grid.npz``, its output to ``folder/<name>.log`` (not started yet)."""
+    name = name or agent
+    cmd = [str(BIN / "scout-agent"), "--mission", mission, "--agent", agent, "--robot", "laikago",
+           "--connect", endpoint, "--proprio", str(log), "--out", str(folder / name), "--publish-period", "0.2",
+           "--status-period", "0.25", "--realtime", "--log-level", "INFO", *extra]
+    return ManagedProcess(name, cmd, folder / f"{name}.log", env=clean_env())
+
+
+def finish_agent(agent: ManagedProcess, timeout_s: float = 90.0) -> str:
+    """Wait for a graceful end (exit 0) and return its output."""
+    code = agent.wait(timeout_s)
+    out = log_tail(agent.log_path, 100_000)
+    assert code == 0, out[-3000:]
+    return out
+
+
+def agent_grid(folder: Path, name: str) -> LocalGrid:
+    return LocalGrid.load(folder / name / "grid.npz")
+
+
+def offline_merge(folder: Path, names: Sequence[str]) -> Tiles:
+    """The merge of the named agents' saved grids: what the fused map must equal."""
+    return merge_grids(agent_grid(folder, name) for name in names)
+
+
+def server_answers(endpoint: str, mission: str, timeout_s: float = 1.0) -> bool:
+    """True once a fusion server answers its applied queryable through ``endpoint``."""
+    conf = zenoh.Config.from_json5(zenoh_config_json("client", connect=[endpoint]))
+    with zenoh.open(conf) as session:
+        for reply in session.get(keys.fused_applied(mission, "nobody"), timeout=timeout_s):
+            if reply.ok is not None:
+                codec.decode_as(reply.ok.payload.to_bytes(), AppliedList)
+                return True
+    return False
+
+
+def fusion_process(folder: Path, name: str, endpoint: str, db: str, http_port: int, *extra: str,
+                   env: Mapping[str, str] | None = None) -> ManagedProcess:
+    """``fusion-server`` as a Zenoh client of ``endpoint`` on store ``db`` (not started yet); short
+    commit and resync intervals, as in the end-to-end suite."""
+    cmd = [str(BIN / "fusion-server"), "--connect", endpoint, "--http", f"127.0.0.1:{http_port}", "--db", db,
+           "--log-level", "warning", *extra]
+    full_env = clean_env(SCOUTMAP_COMMIT_INTERVAL_S="0.1", SCOUTMAP_RESYNC_MIN_INTERVAL_S="0.2", **(env or {}))
+    return ManagedProcess(name, cmd, folder / f"{name}.log", env=full_env)
+
+
+def wait_http(process: ManagedProcess, http_port: int, timeout_s: float = 60.0) -> None:
+    """Until the server's ``/api/v1/health`` answers (:class:`ProcessFailed` with its log otherwise)."""
+    def healthy() -> bool:
+        process.check_running()
+        try:
+            return httpx.get(f"http://127.0.0.1:{http_port}/api/v1/health", timeout=1.0).status_code == 200
+        except httpx.HTTPError:
+            return False
+
+    if not wait_for(healthy, timeout_s, every_s=0.2):
+        raise ProcessFailed(f"{process.name} not healthy after {timeout_s} s:\n{log_tail(process.log_path)}")
+
+
+def registry_counters(http_port: int) -> dict[str, float]:
+    """The server's registry counters from its Prometheus ``/metrics``."""
+    text = httpx.get(f"http://127.0.0.1:{http_port}/metrics", timeout=10.0).text
+    out = {}
+    for line in text.splitlines():
+        if line.startswith('scoutmap_registry_events_total{counter="'):
+            name, value = line.split('"')[1], line.rsplit(" ", 1)[1]
+            out[name] = float(value)
+    return out
+
+
+def agents_seen(http_port: int, mission: str) -> set[str]:
+    """The agents a server has merged something of (its REST mission meta; empty before the mission)."""
+    try:
+        resp = httpx.get(f"http://127.0.0.1:{http_port}/api/v1/missions/{mission}", timeout=5.0)
+    except httpx.HTTPError:
+        return set()
+    return set(resp.json()["agents"]) if resp.status_code == 200 else set()
+
+
+def holds_agents(http_port: int, agents: set[str], mission: str) -> bool:
+    """True when the server has merged something of exactly ``agents`` (a ``wait_for`` condition)."""
+    return agents_seen(http_port, mission) == agents
+
+
+def fused_by_replier(endpoint: str, mission: str) -> dict[str, Tiles]:
+    """Every fused tile of ``mission`` through ``endpoint``, grouped by the Zenoh id of the replica that
+    answered (consolidation NONE: with several replicas every one answers for every tile)."""
+    conf = zenoh.Config.from_json5(zenoh_config_json("client", connect=[endpoint]))
+    with zenoh.open(conf) as session:
+        replies = list(session.get(keys.fused_tiles_all(mission), timeout=10.0,
+                                   consolidation=zenoh.ConsolidationMode.NONE))
+    out: dict[str, Tiles] = defaultdict(dict)
+    for reply in replies:
+        if reply.ok is None:
+            continue
+        state = codec.decode_as(reply.ok.payload.to_bytes(), TileState)
+        assert state.agent == "fused" and state.epoch == 0
+        out[str(reply.replier_id)][(int(state.tile[0]), int(state.tile[1]))] = TileData.from_message(state)
+    return dict(out)
+
+
+def assert_tiles_equal(got: Tiles, want: Tiles, where: str = "") -> None:
+    """docs/design.md's invariant: n, footholds, events exactly; mean and m2 to 1e-9 rel / 1e-12 abs."""
+    assert want and sorted(got) == sorted(want), f"{where}: tiles {sorted(got)} != {sorted(want)}"
+    for tile, w in want.items():
+        assert_tile_close(got[tile], w, where=f"{where} {tile}")
+
+
+def assert_every_replica_holds(endpoint: str, mission: str, want: Tiles, replicas: int) -> None:
+    """Each of ``replicas`` fusion servers answers with exactly the offline merge ``want``."""
+    by_replier = fused_by_replier(endpoint, mission)
+    assert len(by_replier) == replicas, f"{len(by_replier)} replicas answered, {replicas} expected"
+    for replier, tiles in by_replier.items():
+        assert_tiles_equal(tiles, want, where=f"replica {replier}")
+
+
+def stop_all(processes: Sequence[ManagedProcess]) -> None:
+    """Whatever still runs, SIGTERM then SIGKILL (test teardown)."""
+    for process in processes:
+        process.stop(10.0, signal.SIGTERM)
