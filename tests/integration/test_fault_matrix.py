@@ -129,7 +129,7 @@ def test_server_frozen_for_5_s(mesh: Mesh, logs: dict[str, Path], tmp_path: Path
         server.freeze()
         frozen_at = time.monotonic()
         try:
-            assert process_state(server.pid) == "T"
+            assert wait_for(lambda: process_state(server.pid) == "T", 5.0)  # the signal arrives asynchronously
             assert not server_answers(mesh.scouts_endpoint, MISSION, timeout_s=2.0)  # the fault: no answer
             time.sleep(max(0.0, 5.0 - (time.monotonic() - frozen_at)))
             assert all(a.running for a in agents)  # the scouts published throughout
