@@ -59,7 +59,7 @@ def rasters(url: str) -> dict[str, object]:
 def test_make_cluster_serves_one_map_on_both_replicas(tmp_path: Path) -> None:
     require_zenohd()
     require_postgres()
-    args = f"--duration-s 600 --scouts 2 --sim-duration-s 6 --free-ports --out {tmp_path}"
+    args = f"--duration-s 600 --scouts 2 --sim-duration-s 3 --free-ports --out {tmp_path}"
     proc = subprocess.Popen(["make", "--no-print-directory", "cluster", f"CLUSTER_ARGS={args}"], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     seen: list[str] = []

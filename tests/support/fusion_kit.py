@@ -158,10 +158,11 @@ def holds_agents(http_port: int, agents: set[str], mission: str) -> bool:
 
 def fused_by_replier(endpoint: str, mission: str) -> dict[str, Tiles]:
     """Every fused tile of ``mission`` through ``endpoint``, grouped by the Zenoh id of the replica that
-    answered (consolidation NONE: with several replicas every one answers for every tile)."""
+    answered (target ALL and consolidation NONE: every replica answers for every tile, none is
+    preferred)."""
     conf = zenoh.Config.from_json5(zenoh_config_json("client", connect=[endpoint]))
     with zenoh.open(conf) as session:
-        replies = list(session.get(keys.fused_tiles_all(mission), timeout=10.0,
+        replies = list(session.get(keys.fused_tiles_all(mission), timeout=10.0, target=zenoh.QueryTarget.ALL,
                                    consolidation=zenoh.ConsolidationMode.NONE))
     out: dict[str, Tiles] = defaultdict(dict)
     for reply in replies:
