@@ -14,9 +14,9 @@ from pathlib import Path
 import httpx
 import pytest
 from fusion_kit import assert_every_replica_holds, assert_tiles_equal, fused_by_replier, offline_merge
+from pg_fixture import require_postgres
 from zenohd_fixture import require_zenohd
 
-from deploy.postgres import PostgresUnavailable, find_bin_dir
 from deploy.topology import TOPOLOGY
 from schemas.cellstats import CELLSTATS_STATS
 from schemas.limits import LAYERS, SLIP_LAYER
@@ -24,15 +24,6 @@ from schemas.limits import LAYERS, SLIP_LAYER
 pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parents[2]
 MISSION = TOPOLOGY.fleet.mission
-
-
-def require_postgres() -> None:
-    try:
-        find_bin_dir()
-    except PostgresUnavailable as err:
-        if os.environ.get("CI"):
-            pytest.fail(f"CI is set and {err}")
-        pytest.skip(str(err))
 
 
 def read_until(proc: subprocess.Popen[str], pattern: str, seen: list[str]) -> re.Match[str]:
@@ -77,7 +68,7 @@ def test_make_cluster_serves_one_map_on_both_replicas(tmp_path: Path) -> None:
         first, second = (rasters(url) for url in urls.values())
         assert first == second
         tiles = list(fused_by_replier(core[1], MISSION).values())
-        assert_tiles_equal(tiles[0], tiles[1], where="replica against replica")
+        assert_tiles_equal(tiles[0], tiles[1])  # replica against replica
         os.kill(pid, signal.SIGINT)  # Ctrl-C
         read_until(proc, r"cluster stopped", seen)
         assert proc.wait(120) == 0, "".join(seen)[-4000:]

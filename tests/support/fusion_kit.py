@@ -2,34 +2,33 @@
 replaying them, ``fusion-server`` replicas as Zenoh clients, and what the tests read back (the fused map
 of each replica through the fused/tile queryable, the offline merge, counters).
 
-The same moves as tests/integration/test_fusion_end_to_end.py, written once here so that the mesh, fault
-matrix and cluster suites (and the security work, which reruns them with ``--auth``) share them.
+The same moves as tests/integration/test_fusion_end_to_end.py, as :class:`deploy.process.ManagedProcess`
+objects (restart, SIGKILL, SIGSTOP by pid) that replay logs in real time, for the mesh, fault matrix and
+cluster suites (and the security work, which reruns them with ``--auth``). The readers that tell replicas
+apart come from tests/support/fusion_fleet.py, the replica suite's kit.
 """
 
 from __future__ import annotations
 
 import math
-import os
 import signal
-import socket
 import sys
-from collections import defaultdict
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import httpx
 import zenoh
+from fusion_fleet import Tiles, assert_tiles_equal, clean_env, every_replica_serves, fused_by_replier
 from polling import wait_for
 
 from agent.grid import LocalGrid, merge_grids
 from agent.kinematics import RobotModel
 from agent.proprio_log import write_log
 from agent.synthetic import TrotSpec, trot_frames
+from deploy.postgres import free_port
 from deploy.process import ManagedProcess, ProcessFailed, log_tail
 from schemas import codec, keys
-from schemas.messages import AppliedList, TileState
-from schemas.testing import assert_tile_close
-from schemas.tile import TileData
+from schemas.messages import AppliedList
 from schemas.zenoh_config import zenoh_config_json
 
 BIN = Path(sys.executable).parent
@@ -38,20 +37,7 @@ ROUTES = {  # start (m) and heading (rad): every route crosses tile borders (x =
     "scout-2": ((0.4, -1.5), math.pi / 2),
     "scout-3": ((1.2, 1.2), 0.75 * math.pi),
 }
-Tiles = dict[tuple[int, int], TileData]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def clean_env(**extra: str) -> dict[str, str]:
-    """This environment without any ``SCOUTMAP_*`` setting of the caller's, plus ``extra``."""
-    env = {k: v for k, v in os.environ.items() if not k.startswith("SCOUTMAP_")}
-    env.update(extra)
-    return env
+__all__ = ["Tiles", "assert_tiles_equal", "clean_env", "free_port", "fused_by_replier"]  # re-exported for the suites
 
 
 def write_trot_logs(folder: Path, mission: str, duration_s: float, agents: Sequence[str] = tuple(ROUTES)
@@ -156,37 +142,14 @@ def holds_agents(http_port: int, agents: set[str], mission: str) -> bool:
     return agents_seen(http_port, mission) == agents
 
 
-def fused_by_replier(endpoint: str, mission: str) -> dict[str, Tiles]:
-    """Every fused tile of ``mission`` through ``endpoint``, grouped by the Zenoh id of the replica that
-    answered (target ALL and consolidation NONE: every replica answers for every tile, none is
-    preferred)."""
-    conf = zenoh.Config.from_json5(zenoh_config_json("client", connect=[endpoint]))
-    with zenoh.open(conf) as session:
-        replies = list(session.get(keys.fused_tiles_all(mission), timeout=10.0, target=zenoh.QueryTarget.ALL,
-                                   consolidation=zenoh.ConsolidationMode.NONE))
-    out: dict[str, Tiles] = defaultdict(dict)
-    for reply in replies:
-        if reply.ok is None:
-            continue
-        state = codec.decode_as(reply.ok.payload.to_bytes(), TileState)
-        assert state.agent == "fused" and state.epoch == 0
-        out[str(reply.replier_id)][(int(state.tile[0]), int(state.tile[1]))] = TileData.from_message(state)
-    return dict(out)
-
-
-def assert_tiles_equal(got: Tiles, want: Tiles, where: str = "") -> None:
-    """docs/design.md's invariant: n, footholds, events exactly; mean and m2 to 1e-9 rel / 1e-12 abs."""
-    assert want and sorted(got) == sorted(want), f"{where}: tiles {sorted(got)} != {sorted(want)}"
-    for tile, w in want.items():
-        assert_tile_close(got[tile], w, where=f"{where} {tile}")
-
-
 def assert_every_replica_holds(endpoint: str, mission: str, want: Tiles, replicas: int) -> None:
-    """Each of ``replicas`` fusion servers answers with exactly the offline merge ``want``."""
+    """Each of ``replicas`` fusion servers answers with exactly the offline merge ``want`` (asked again
+    for a few seconds: a replica may still be merging the last resync replies)."""
+    wait_for(lambda: every_replica_serves(endpoint, mission, want, replicas), 10.0, every_s=0.5)
     by_replier = fused_by_replier(endpoint, mission)
     assert len(by_replier) == replicas, f"{len(by_replier)} replicas answered, {replicas} expected"
-    for replier, tiles in by_replier.items():
-        assert_tiles_equal(tiles, want, where=f"replica {replier}")
+    for tiles in by_replier.values():
+        assert_tiles_equal(tiles, want)
 
 
 def stop_all(processes: Sequence[ManagedProcess]) -> None:
