@@ -84,3 +84,5 @@ def test_make_cluster_serves_one_map_on_both_replicas(tmp_path: Path) -> None:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(10)
+        if proc.stdout is not None:
+            proc.stdout.close()
