@@ -1,5 +1,6 @@
 """ScoutMap over two meshed ``zenohd`` routers (docker-compose.yml's mesh): scouts on the edge router,
-two fusion replicas on the core router, joined as Zenoh clients through ``--connect``.
+two fusion replicas on the core router, joined as Zenoh clients through ``--connect``, both on one
+PostgreSQL database (``pg_url``, tests/support/pg_fixture.py).
 
 Both replicas ingest every delta and each ends with exactly the offline merge of the scouts' grids; a
 partition (the core router down for 30 s while the scouts publish, then back on the same port) heals with
@@ -73,8 +74,9 @@ def test_a_sample_crosses_the_mesh_both_ways(mesh: Mesh) -> None:
 
 
 @pytest.mark.slow
-def test_two_replicas_on_the_core_hold_the_scouts_map(mesh: Mesh, logs: dict[str, Path], tmp_path: Path) -> None:
-    replicas = start_replicas(mesh, tmp_path, 2)
+def test_two_replicas_on_the_core_hold_the_scouts_map(mesh: Mesh, logs: dict[str, Path], tmp_path: Path,
+                                                      pg_url: str) -> None:
+    replicas = start_replicas(mesh, tmp_path, 2, [pg_url, pg_url])
     agent = agent_process(tmp_path, mesh.scouts_endpoint, MISSION, "scout-1", logs["scout-1"], "--fault-drop", "0.2",
                           "--fault-seed", "3", "--flush-timeout", "30")
     try:
@@ -89,6 +91,7 @@ def test_two_replicas_on_the_core_hold_the_scouts_map(mesh: Mesh, logs: dict[str
 
 
 @pytest.mark.slow
-def test_a_30_s_partition_heals_with_nothing_lost(mesh: Mesh, logs: dict[str, Path], tmp_path: Path) -> None:
-    result = run_partition(mesh, logs, tmp_path, MISSION, down_s=30.0)
+def test_a_30_s_partition_heals_with_nothing_lost(mesh: Mesh, logs: dict[str, Path], tmp_path: Path,
+                                                  pg_url: str) -> None:
+    result = run_partition(mesh, logs, tmp_path, MISSION, down_s=30.0, mission_db=[pg_url, pg_url])
     assert result.down_s >= 30.0 and len(result.counters) == 2
