@@ -22,7 +22,7 @@ import subprocess
 import sys
 import time
 import uuid
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -187,17 +187,24 @@ class ZenohdRouter:
         self.stop()
 
 
-def wait_linked(publisher_side: str, subscriber_side: str, timeout_s: float = 30.0) -> bool:
-    """True once a query sent through ``publisher_side`` reaches a queryable declared through
-    ``subscriber_side``: the two routers route to each other (declarations propagate asynchronously,
-    so this polls). Two Zenoh client sessions, closed on the way out."""
-    import zenoh  # only here: deploy's other helpers run without the Zenoh package
-
+def plain_client_json5(endpoint: str) -> str:
+    """A Zenoh client config for ``endpoint``, without credentials."""
     from schemas.zenoh_config import zenoh_config_json
 
+    return zenoh_config_json("client", connect=[endpoint])
+
+
+def wait_linked(publisher_side: str, subscriber_side: str, timeout_s: float = 30.0,
+                client_json5: Callable[[str], str] = plain_client_json5) -> bool:
+    """True once a query sent through ``publisher_side`` reaches a queryable declared through
+    ``subscriber_side``: the two routers route to each other (declarations propagate asynchronously,
+    so this polls). Two Zenoh client sessions (configs from ``client_json5``, e.g. with credentials
+    on secured routers), closed on the way out."""
+    import zenoh  # only here: deploy's other helpers run without the Zenoh package
+
     key = f"scoutmap-probe/{uuid.uuid4().hex}"
-    far = zenoh.Config.from_json5(zenoh_config_json("client", connect=[subscriber_side]))
-    near = zenoh.Config.from_json5(zenoh_config_json("client", connect=[publisher_side]))
+    far = zenoh.Config.from_json5(client_json5(subscriber_side))
+    near = zenoh.Config.from_json5(client_json5(publisher_side))
     with zenoh.open(far) as far_session, zenoh.open(near) as near_session:
         queryable = far_session.declare_queryable(key, lambda query: query.reply(key, b"ok"))
         try:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from functools import partial
@@ -39,7 +39,7 @@ from polling import wait_for
 
 from deploy.process import ManagedProcess
 from deploy.topology import TOPOLOGY
-from deploy.zenohd import ZenohdRouter, ZenohdUnavailable, find_zenohd, wait_linked
+from deploy.zenohd import ZenohdRouter, ZenohdUnavailable, find_zenohd, plain_client_json5, wait_linked
 
 
 def require_zenohd() -> Path:
@@ -58,6 +58,8 @@ class Mesh:
 
     core: ZenohdRouter
     edge: ZenohdRouter
+    client_json5: Callable[[str], str] = plain_client_json5
+    """The probe's client config (credentials on secured routers)."""
 
     @property
     def fusion_endpoint(self) -> str:
@@ -69,7 +71,7 @@ class Mesh:
 
     def linked(self, timeout_s: float = 30.0) -> bool:
         """True once the two routers route to each other."""
-        return wait_linked(self.scouts_endpoint, self.fusion_endpoint, timeout_s)
+        return wait_linked(self.scouts_endpoint, self.fusion_endpoint, timeout_s, self.client_json5)
 
     def cut(self, down_s: float) -> float:
         """The partition: the core router stops (the replicas lose their router and the edge its link) for
@@ -83,15 +85,17 @@ class Mesh:
 
 
 @contextmanager
-def meshed_routers(folder: Path, router_config: Mapping[str, Any] | None = None) -> Iterator[Mesh]:
-    """The two routers of deploy/topology.py on free loopback ports, linked before this yields."""
+def meshed_routers(folder: Path, router_config: Mapping[str, Any] | None = None,
+                   client_json5: Callable[[str], str] = plain_client_json5) -> Iterator[Mesh]:
+    """The two routers of deploy/topology.py on free loopback ports (``router_config`` added to both
+    config files), linked before this yields; ``client_json5`` builds the link probe's client config."""
     binary = require_zenohd()
     core_name, edge_name = (r.name for r in TOPOLOGY.routers)
     core_ep, edge_ep = f"tcp/127.0.0.1:{free_port()}", f"tcp/127.0.0.1:{free_port()}"
     core = ZenohdRouter(core_name, folder, [core_ep], config_extra=router_config, binary=binary)
     edge = ZenohdRouter(edge_name, folder, [edge_ep], [core_ep], config_extra=router_config, binary=binary)
     with core, edge:
-        mesh = Mesh(core, edge)
+        mesh = Mesh(core, edge, client_json5)
         assert mesh.linked(), "the routers did not mesh"
         yield mesh
 
