@@ -11,6 +11,7 @@ the same functions with local addresses and parse too (tests/integration/test_cl
 from __future__ import annotations
 
 import argparse
+import json
 import re
 import tomllib
 from collections.abc import Callable
@@ -19,6 +20,7 @@ from urllib.parse import urlsplit
 
 import pytest
 import yaml
+import zenoh
 
 from agent.cli import build_parser as agent_parser
 from deploy import zenohd
@@ -159,3 +161,22 @@ def test_dockerfile_installs_every_package_and_checks_the_dashboard() -> None:
         assert f"COPY {package} " in dockerfile
     assert re.search(r"pip install --no-cache-dir \.", dockerfile) and "pip install -e" not in dockerfile
     assert "files('scoutmap_web')" in dockerfile and "index.html" in dockerfile
+
+
+def test_router_config_is_one_zenoh_accepts() -> None:
+    """zenohd and zenoh-python share the config parser, which rejects unknown keys: what the routers are
+    given parses, extras merge into the tables instead of replacing them."""
+    config = zenohd.router_config({"connect": {"timeout_ms": {"router": -1}}, "transport": {"link": {}}})
+    parsed = zenoh.Config.from_json5(json.dumps(config))
+    assert json.loads(parsed.get_json("connect/retry")) == {**zenohd.LINK_RETRY_MS, "period_increase_factor": 2.0}
+    assert json.loads(parsed.get_json("scouting/multicast/enabled")) is False
+    with pytest.raises(Exception, match="unknown field"):
+        zenoh.Config.from_json5(json.dumps(zenohd.router_config({"connect": {"retrys": {}}})))
+
+
+def test_router_flags_and_endpoints() -> None:
+    assert zenohd.router_flags(["tcp/0.0.0.0:7447"], ["tcp/core:7447"]) == [
+        "--listen", "tcp/0.0.0.0:7447", "--connect", "tcp/core:7447", "--no-multicast-scouting"]
+    assert zenohd.tcp_port("tcp/127.0.0.1:7447") == ("127.0.0.1", 7447)
+    with pytest.raises(ValueError, match="tcp/host:port"):
+        zenohd.tcp_port("udp/127.0.0.1:7447")
