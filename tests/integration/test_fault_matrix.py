@@ -21,6 +21,7 @@ from pathlib import Path
 
 import pytest
 from fusion_kit import (
+    MESH_MISSION,
     agent_grid,
     agent_process,
     agents_seen,
@@ -31,9 +32,9 @@ from fusion_kit import (
     offline_merge,
     registry_counters,
     server_answers,
+    shared_trot_logs,
     stop_all,
     wait_http,
-    write_trot_logs,
 )
 from polling import wait_for
 from zenohd_fixture import Mesh, meshed_routers
@@ -42,7 +43,9 @@ from agent.grid import merge_grids
 from deploy.process import ManagedProcess
 
 pytestmark = pytest.mark.slow
-MISSION = "faults"
+MISSION = MESH_MISSION
+WALKERS = ("scout-1", "scout-2")
+"""The scouts of the server-fault runs (two processes are enough to interleave; the CPU is shared)."""
 
 
 @pytest.fixture
@@ -52,8 +55,9 @@ def mesh(tmp_path: Path) -> Iterator[Mesh]:
 
 
 @pytest.fixture(scope="module")
-def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    return write_trot_logs(tmp_path_factory.mktemp("logs"), MISSION, 12.0, ("scout-1", "scout-2", "scout-3"))
+def logs() -> dict[str, Path]:
+    """The walkers' logs, and scout-3's for the restarted agent's second epoch."""
+    return shared_trot_logs(12.0, ("scout-1", "scout-2", "scout-3"))
 
 
 def process_state(pid: int) -> str:
@@ -67,14 +71,14 @@ def test_server_killed_three_times(mesh: Mesh, logs: dict[str, Path], tmp_path: 
     server = fusion_process(tmp_path, "fusion", mesh.fusion_endpoint, db, port).start()
     agents = [agent_process(tmp_path, mesh.scouts_endpoint, MISSION, a, log, "--state-dir", str(tmp_path / "state"),
                             "--flush-timeout", "60", "--fault-drop", "0.1", "--fault-seed", str(i))
-              for i, (a, log) in enumerate(logs.items())]
+              for i, (a, log) in enumerate(logs.items()) if a in WALKERS]
     try:
         wait_http(server, port)
         for agent in agents:
             agent.start()
         pids = [server.pid]
         for _ in range(3):
-            assert wait_for(lambda: agents_seen(port, MISSION) == set(logs), 60.0, every_s=0.2)
+            assert wait_for(lambda: agents_seen(port, MISSION) == set(WALKERS), 60.0, every_s=0.2)
             time.sleep(1.0)  # some commits of this incarnation
             server.kill()
             server.start()
@@ -84,7 +88,7 @@ def test_server_killed_three_times(mesh: Mesh, logs: dict[str, Path], tmp_path: 
         outputs = [finish_agent(a) for a in agents]
         for out in outputs:
             assert "missing_on_server=0" in out, out[-2000:]
-        want = offline_merge(tmp_path, list(logs))
+        want = offline_merge(tmp_path, list(WALKERS))
         assert_every_replica_holds(mesh.fusion_endpoint, MISSION, want, 1)
         counters = registry_counters(port)  # of the last incarnation
         assert counters.get("store_restored", 0) > 0
@@ -124,8 +128,8 @@ def test_server_frozen_for_5_s(mesh: Mesh, logs: dict[str, Path], tmp_path: Path
     try:
         wait_http(server, port)
         agents = [agent_process(tmp_path, mesh.scouts_endpoint, MISSION, a, log, "--flush-timeout", "40",
-                                "--publish-period", "0.05").start() for a, log in logs.items()]
-        assert wait_for(lambda: agents_seen(port, MISSION) == set(logs), 60.0, every_s=0.2)
+                                "--publish-period", "0.05").start() for a, log in logs.items() if a in WALKERS]
+        assert wait_for(lambda: agents_seen(port, MISSION) == set(WALKERS), 60.0, every_s=0.2)
         server.freeze()
         frozen_at = time.monotonic()
         try:
@@ -139,6 +143,6 @@ def test_server_frozen_for_5_s(mesh: Mesh, logs: dict[str, Path], tmp_path: Path
         for out in outputs:
             assert "missing_on_server=0" in out, out[-2000:]
         server.check_running()  # it survived the stall
-        assert_every_replica_holds(mesh.fusion_endpoint, MISSION, offline_merge(tmp_path, list(logs)), 1)
+        assert_every_replica_holds(mesh.fusion_endpoint, MISSION, offline_merge(tmp_path, list(WALKERS)), 1)
     finally:
         stop_all([*agents, server])

@@ -17,20 +17,21 @@ from pathlib import Path
 import pytest
 import zenoh
 from fusion_kit import (
+    MESH_MISSION,
     agent_process,
     assert_every_replica_holds,
     finish_agent,
     holds_agents,
     offline_merge,
+    shared_trot_logs,
     stop_all,
-    write_trot_logs,
 )
 from polling import wait_for
 from zenohd_fixture import Mesh, meshed_routers, run_partition, start_replicas
 
 from schemas.zenoh_config import zenoh_config_json
 
-MISSION = "mesh"
+MISSION = MESH_MISSION
 
 
 @pytest.fixture
@@ -40,9 +41,9 @@ def mesh(tmp_path: Path) -> Iterator[Mesh]:
 
 
 @pytest.fixture(scope="module")
-def logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+def logs() -> dict[str, Path]:
     """12 s of trot per scout: still publishing when the partition starts a few seconds in."""
-    return write_trot_logs(tmp_path_factory.mktemp("logs"), MISSION, 12.0, ("scout-1", "scout-2"))
+    return shared_trot_logs(12.0, ("scout-1", "scout-2"))
 
 
 def delivered(sender: zenoh.Session, receiver: zenoh.Session, key: str) -> bool:
@@ -78,7 +79,7 @@ def test_two_replicas_on_the_core_hold_the_scouts_map(mesh: Mesh, logs: dict[str
                                                       pg_url: str) -> None:
     replicas = start_replicas(mesh, tmp_path, 2, [pg_url, pg_url])
     agent = agent_process(tmp_path, mesh.scouts_endpoint, MISSION, "scout-1", logs["scout-1"], "--fault-drop", "0.2",
-                          "--fault-seed", "3", "--flush-timeout", "30")
+                          "--fault-seed", "3", "--flush-timeout", "30", "--no-realtime")
     try:
         agent.start()
         for port in replicas.http_ports:

@@ -10,9 +10,13 @@ apart come from tests/support/fusion_fleet.py, the replica suite's kit.
 
 from __future__ import annotations
 
+import atexit
+import functools
 import math
+import shutil
 import signal
 import sys
+import tempfile
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -53,6 +57,25 @@ def write_trot_logs(folder: Path, mission: str, duration_s: float, agents: Seque
         out[agent] = folder / f"{agent}.proprio"
         write_log(out[agent], frames)
     return out
+
+
+MESH_MISSION = "mesh"
+"""The mission of the suites over the mesh: each test has its own routers and database, so they share
+one set of logs (:func:`shared_trot_logs`)."""
+_SHARED_LOGS = Path(tempfile.mkdtemp(prefix="scoutmap-trot-logs-"))
+atexit.register(shutil.rmtree, _SHARED_LOGS, True)
+
+
+@functools.cache
+def _shared_logs(mission: str, duration_s: float, agents: tuple[str, ...]) -> tuple[tuple[str, Path], ...]:
+    folder = _SHARED_LOGS / f"{mission}-{duration_s:g}"
+    return tuple(write_trot_logs(folder, mission, duration_s, agents).items())
+
+
+def shared_trot_logs(duration_s: float, agents: Sequence[str], mission: str = MESH_MISSION) -> dict[str, Path]:
+    """The logs of ``agents``: every agent of :data:`ROUTES` is written once per test session (by
+    :func:`write_trot_logs`), so suites asking for the same duration share the cost (seconds of CPU each)."""
+    return {a: p for a, p in _shared_logs(mission, duration_s, tuple(ROUTES)) if a in agents}
 
 
 def agent_process(folder: Path, endpoint: str, mission: str, agent: str, log: Path, *extra: str,
