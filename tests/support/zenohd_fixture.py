@@ -139,7 +139,7 @@ def run_partition(mesh: Mesh, logs: Mapping[str, Path], folder: Path, mission: s
     every scout, the core router is down for ``down_s`` while the scouts keep publishing, then back. Every
     scout ends its graceful flush with nothing missing, and every replica then answers with exactly the
     offline merge of the scouts' grids (asserted here, with the fault: the map unreachable for at least
-    ``down_s`` and each replica's resyncs above 0)."""
+    ``down_s``, resyncs above 0, and every replica healed by a resync or by picking up another's rows)."""
     fleet = Replicas()
     agents: dict[str, ManagedProcess] = {}
     try:
@@ -158,8 +158,11 @@ def run_partition(mesh: Mesh, logs: Mapping[str, Path], folder: Path, mission: s
         assert_every_replica_holds(mesh.fusion_endpoint, mission, want, replicas)
         counters = [registry_counters(port) for port in fleet.http_ports]
         assert unreachable_s >= down_s
-        for c in counters:  # the partition really lost deltas, and the protocol brought them back
-            assert c.get("resync_applied", 0) > 0, c
+        # the partition really lost deltas, and the protocol brought them back: resync queries, or (on a
+        # shared PostgreSQL) rows another replica had resynced and committed
+        assert sum(c.get("resync_applied", 0) for c in counters) > 0, counters
+        for c in counters:
+            assert c.get("resync_applied", 0) + c.get("store_pickup_applied", 0) > 0, c
         return PartitionResult(want, counters, unreachable_s, outputs)
     finally:
         stop_all([*agents.values(), *fleet.processes])
