@@ -132,6 +132,7 @@ class Cluster:
             router.stop()
         if self.postgres is not None:
             self.postgres.stop()
+            self.postgres.remove()  # a throwaway cluster: its data dies with it
 
     def describe(self) -> str:
         assert self.addresses is not None
