@@ -7,7 +7,7 @@ to 1e-9 relative).
 |---|---|
 | the fusion server SIGKILLed three times during one run | ``test_server_killed_three_times`` |
 | an agent stopped with losses and restarted with its state dir | ``test_agent_restarted_with_its_state_dir`` |
-| the router restarted (the link cut for 30 s) | tests/integration/test_zenohd_mesh.py's partition test |
+| a router restarted (the replicas' for 30 s; the scouts' for 10 s) | tests/integration/test_zenohd_mesh.py |
 | the server frozen (SIGSTOP) for 5 s while the scouts publish | ``test_server_frozen_for_5_s`` |
 
 The single-SIGKILL and in-process agent-restart cases stay in test_fusion_end_to_end.py.

@@ -4,8 +4,8 @@ PostgreSQL database (``pg_url``, tests/support/pg_fixture.py).
 
 Both replicas ingest every delta and each ends with exactly the offline merge of the scouts' grids; a
 partition (the core router down for 30 s while the scouts publish, then back on the same port) heals with
-nothing lost. tests/support/zenohd_fixture.py holds the scenario, reused with ``--auth`` by the security
-suite.
+nothing lost, and so does a restart of the scouts' own router. tests/support/zenohd_fixture.py holds the
+scenario, reused with ``--auth`` by the security suite.
 """
 
 from __future__ import annotations
@@ -96,3 +96,11 @@ def test_a_30_s_partition_heals_with_nothing_lost(mesh: Mesh, logs: dict[str, Pa
                                                   pg_url: str) -> None:
     result = run_partition(mesh, logs, tmp_path, MISSION, down_s=30.0, mission_db=[pg_url, pg_url])
     assert result.down_s >= 30.0 and len(result.counters) == 2
+
+
+@pytest.mark.slow
+def test_the_scouts_router_restarted_heals_too(mesh: Mesh, logs: dict[str, Path], tmp_path: Path, pg_url: str) -> None:
+    """The other side of the cut: the scouts lose their router for 10 s and redial it."""
+    result = run_partition(mesh, logs, tmp_path, MISSION, down_s=10.0, router="edge", replicas=1,
+                           mission_db=[pg_url])
+    assert result.down_s >= 10.0

@@ -73,13 +73,15 @@ class Mesh:
         """True once the two routers route to each other."""
         return wait_linked(self.scouts_endpoint, self.fusion_endpoint, timeout_s, self.client_json5)
 
-    def cut(self, down_s: float) -> float:
-        """The partition: the core router stops (the replicas lose their router and the edge its link) for
-        ``down_s``, then starts again on the same port. Returns how long the map was unreachable (s)."""
+    def cut(self, down_s: float, router: str = "core") -> float:
+        """The partition: one router stops for ``down_s``, then starts again on the same port. ``core``:
+        the replicas lose their router and the edge its link (which it redials); ``edge``: the scouts
+        lose theirs (they redial). Returns how long the map was unreachable (s)."""
+        stopped = self.core if router == "core" else self.edge
         started = time.monotonic()
-        self.core.stop()
+        stopped.stop()
         time.sleep(down_s)
-        self.core.start()
+        stopped.start()
         assert self.linked(), "the edge router did not redial the restarted core"
         return time.monotonic() - started
 
@@ -133,10 +135,11 @@ class PartitionResult:
 
 
 def run_partition(mesh: Mesh, logs: Mapping[str, Path], folder: Path, mission: str, *, down_s: float = 30.0,
-                  replicas: int = 2, mission_db: Sequence[str] | None = None, server_args: Sequence[str] = (),
-                  agent_args: Sequence[str] = ()) -> PartitionResult:
+                  router: str = "core", replicas: int = 2, mission_db: Sequence[str] | None = None,
+                  server_args: Sequence[str] = (), agent_args: Sequence[str] = ()) -> PartitionResult:
     """Scouts on the edge, ``replicas`` fusion servers on the core; once every replica holds something of
-    every scout, the core router is down for ``down_s`` while the scouts keep publishing, then back. Every
+    every scout, one ``router`` (:meth:`Mesh.cut`) is down for ``down_s`` while the scouts keep
+    publishing, then back. Every
     scout ends its graceful flush with nothing missing, and every replica then answers with exactly the
     offline merge of the scouts' grids (asserted here, with the fault: the map unreachable for at least
     ``down_s``, resyncs above 0, and every replica healed by a resync or by picking up another's rows)."""
@@ -149,7 +152,7 @@ def run_partition(mesh: Mesh, logs: Mapping[str, Path], folder: Path, mission: s
                   for a, log in logs.items()}
         for port in fleet.http_ports:
             assert wait_for(partial(holds_agents, port, set(logs), mission), 60.0, every_s=0.2)
-        unreachable_s = mesh.cut(down_s)
+        unreachable_s = mesh.cut(down_s, router)
         outputs = {a: finish_agent(p, timeout_s=down_s + 90) for a, p in agents.items()}
         for agent, out in outputs.items():
             assert "missing_on_server=0" in out, f"{agent}: {out[-2000:]}"
