@@ -5,6 +5,8 @@
 #
 # Scouts join the edge router, which dials the core router the replicas join (and redials after a lost
 # link). Endpoints are explicit and multicast scouting is off: it does not cross the Docker bridge.
+# `depends_on` only orders the starts; a client that finds its router not listening yet exits, and
+# `restart: on-failure` starts it again.
 # Dashboards: http://localhost:8000/ (fusion-1) and http://localhost:8001/ (fusion-2), the same map.
 services:
   postgres:
@@ -37,6 +39,7 @@ services:
 
   fusion-1:
     build: .
+    restart: on-failure
     command: ["fusion-server", "--connect", "tcp/router-core:7447", "--http", "0.0.0.0:8000",
               "--db", "postgresql://scoutmap:scoutmap@postgres:5432/scoutmap", "--log-level", "warning"]
     depends_on:
@@ -47,6 +50,7 @@ services:
 
   fusion-2:
     build: .
+    restart: on-failure
     command: ["fusion-server", "--connect", "tcp/router-core:7447", "--http", "0.0.0.0:8000",
               "--db", "postgresql://scoutmap:scoutmap@postgres:5432/scoutmap", "--log-level", "warning"]
     depends_on:
@@ -57,6 +61,7 @@ services:
 
   fleet:
     build: .
+    restart: on-failure
     command: ["sim-fleet", "run", "--scouts", "3", "--terrain", "lunar:7", "--route", "direct",
               "--route", "via-a", "--route", "via-b", "--connect", "tcp/router-edge:7447",
               "--mission", "demo", "--duration-s", "150", "--out", "/runs"]

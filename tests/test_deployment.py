@@ -103,6 +103,7 @@ def test_images(compose: dict) -> None:
     assert url.hostname == TOPOLOGY.database
     for name in [*REPLICA_NAMES, TOPOLOGY.fleet.name]:
         assert services[name]["build"] == "."
+        assert services[name]["restart"] == "on-failure"  # a client started before its router retries
 
 
 def test_every_dialled_endpoint_is_a_router_of_the_file(compose: dict) -> None:
