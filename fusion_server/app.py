@@ -5,7 +5,7 @@
 starts it (store, ingest, Zenoh session) and stops it at shutdown; a ``service`` passed in (tests,
 ``sim-fleet demo``) is used as is and its owner starts and stops it. Handlers find everything on
 ``app.state``: ``settings``, ``service``, ``registry``, ``live`` (the WebSocket fan-out), ``http_errors``,
-``prior_cache``, ``metrics`` (the prometheus_client registry ``/metrics`` writes).
+``prior_cache``, ``exploration`` (the planner), ``metrics`` (the prometheus_client registry ``/metrics`` writes).
 
 The dashboard is served at ``/`` from the installed package ``scoutmap_web`` (the repository's ``web/``
 folder, shipped as package data, see setup.py), found through ``importlib.resources`` so it works from a
@@ -25,7 +25,7 @@ from fastapi.responses import RedirectResponse
 from fastapi.staticfiles import StaticFiles
 
 from fusion_server import http_errors, metrics
-from fusion_server.routers import agents, live, meta, missions, paths
+from fusion_server.routers import agents, live, meta, missions, paths, tasks
 from fusion_server.service import FusionService
 from fusion_server.settings import FusionSettings
 
@@ -79,12 +79,13 @@ def create_app(settings: FusionSettings | None = None, service: FusionService | 
     app.state.settings = settings
     app.state.service = service
     app.state.registry = service.registry
+    app.state.exploration = service.exploration
     app.state.live = live.LiveHub()
     app.state.prior_cache = {}
     app.state.started_monotonic = time.monotonic()
     app.state.metrics = metrics.metrics_registry(app.state)
     http_errors.install(app)
-    for module in (meta, missions, paths, agents, live):
+    for module in (meta, missions, paths, agents, tasks, live):
         app.include_router(module.router)
     _mount_web(app, web_dir)
     return app

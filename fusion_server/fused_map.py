@@ -137,6 +137,12 @@ class AgentInfo:
     gaps: int = 0
     epochs: set[int] = field(default_factory=set)
     counters: dict[str, int] = field(default_factory=dict)
+    task_target: tuple[float, float] | None = None
+    """The exploration target the scout last reported walking to (its status), None without one."""
+    task_state: str | None = None
+    """Its task's state by its own account (``AgentStatus.task_state``)."""
+    fallen: bool = False
+    """The scout reported that it fell."""
 
     def observe_status(self, status: AgentStatus, now: float, min_dist_m: float, min_dt_s: float) -> None:
         """Take a status: pose, epoch, decimated trail (a point every ``min_dist_m`` or ``min_dt_s``)."""
@@ -148,6 +154,10 @@ class AgentInfo:
         self.t = float(status.t)
         self.last_seen = now
         self.counters = dict(status.counters)
+        self.task_target = None if status.task_target is None else (
+            float(status.task_target[0]), float(status.task_target[1]))
+        self.task_state = status.task_state
+        self.fallen = bool(status.fallen)
         x, y = float(status.pose.p[0]), float(status.pose.p[1])
         if self.trail:
             t0, x0, y0 = self.trail[-1]

@@ -17,6 +17,7 @@ import time
 from typing import Any
 
 from fusion_server.errors import FusionError, StoreError
+from fusion_server.exploration.service import Exploration
 from fusion_server.fused_map import ContributionSnapshot
 from fusion_server.ingest import Ingest
 from fusion_server.registry import Registry
@@ -43,6 +44,8 @@ class FusionService:
                                  dead_letter_keep=settings.dead_letter_keep)
         self.ingest = Ingest(self.registry, settings)
         self.io = ZenohIO(self.registry, self.ingest, settings)
+        self.exploration = Exploration(self.registry, settings.field_bbox, settings.planner_config())
+        self.io.exploration = self.exploration
         self.ingest.set_outputs(self.io.publish_updates, self.io.request_resync)
         self._writer: StoreWriter | None = None
         self._stack: contextlib.ExitStack | None = None

@@ -24,9 +24,11 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from fusion_server.errors import SettingsError
+from fusion_server.exploration.field import Bbox, FieldError, parse_field
+from fusion_server.exploration.planner import PlannerConfig
 from schemas.mission import MapParams
 from schemas.settings import (
     DEFAULT_ENDPOINT,
@@ -38,6 +40,8 @@ from schemas.settings import (
 )
 
 ZenohModeName = Literal["router", "peer", "client"]
+_PLAN = PlannerConfig()
+"""The planner's defaults, the one source of the ``explore_*`` defaults."""
 
 
 class FusionSettings(ProgramSettings, MapParams):
@@ -75,6 +79,24 @@ class FusionSettings(ProgramSettings, MapParams):
     dead_letter_head_bytes: int = Field(default=64, ge=1, le=4096, description="payload bytes kept per letter")
     stop_timeout_s: float = Field(default=5.0, gt=0, description="longest wait for a thread at stop")
     log_level: LogLevel = Field(default="INFO", description="Python logging level name (any case)")
+    # ---- exploration (docs/design.md "Team exploration"; defaults from PlannerConfig) ------------
+    field: str | None = Field(
+        default=None, description="mission field xmin,ymin,xmax,ymax (m); default [-10, 10]² around the first scout")
+    explore_block_m: float = Field(default=_PLAN.block_m, gt=0, description="side of a target block")
+    explore_separation_m: float = Field(default=_PLAN.separation_m, ge=0, description="least distance between targets")
+    explore_reach_m: float = Field(default=_PLAN.reach_m, gt=0, description="distance at which a target is reached")
+    explore_abandon_after_s: float = Field(
+        default=_PLAN.abandon_after_s, gt=0, description="mission time without progress before a target is given up")
+
+    @field_validator("field")
+    @classmethod
+    def _check_field(cls, value: str | None) -> str | None:
+        if value is not None:
+            try:
+                parse_field(value)
+            except FieldError as err:
+                raise ValueError(str(err)) from None
+        return value
 
     # ---- derived --------------------------------------------------------------------------------
 
@@ -84,6 +106,16 @@ class FusionSettings(ProgramSettings, MapParams):
         if self.mode is not None:
             return self.mode
         return "client" if self.connect else "router"
+
+    @property
+    def field_bbox(self) -> Bbox | None:
+        """``field`` as numbers, None when not set."""
+        return None if self.field is None else parse_field(self.field)
+
+    def planner_config(self) -> PlannerConfig:
+        """The exploration planner's parameters from the ``explore_*`` fields."""
+        return PlannerConfig(block_m=self.explore_block_m, separation_m=self.explore_separation_m,
+                             reach_m=self.explore_reach_m, abandon_after_s=self.explore_abandon_after_s)
 
     @property
     def http_host_port(self) -> tuple[str, int]:

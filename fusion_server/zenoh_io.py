@@ -23,6 +23,8 @@ from collections.abc import Callable, Iterator
 
 import zenoh
 
+from fusion_server import task_io
+from fusion_server.exploration.service import Exploration
 from fusion_server.fused_map import MissionMap
 from fusion_server.ingest import Ingest, Item
 from fusion_server.registry import Registry
@@ -156,6 +158,8 @@ class ZenohIO:
         self.resyncer: Resyncer | None = None
         self._ke_cache: dict[str, zenoh.KeyExpr] = {}
         self._deltas: zenoh.handlers.Handler[zenoh.Sample] | None = None
+        self.exploration: Exploration | None = None
+        """Answers ``fused/task`` queries when set (FusionService sets it)."""
 
     @contextlib.contextmanager
     def open(self) -> Iterator[ZenohIO]:
@@ -176,6 +180,8 @@ class ZenohIO:
                     keys.all_agent_tokens(), self._on_token, history=True))
                 entities.append(session.declare_queryable(keys.all_fused_applied(), self._on_applied))
                 entities.append(session.declare_queryable(keys.all_fused_tiles(), self._on_tiles))
+                if self.exploration is not None:
+                    entities.append(task_io.declare_task_queryable(session, self.exploration, self.registry))
                 yield self
             finally:
                 self.ingest.set_delta_source(None)  # what the ring holds moves to the inbox first
