@@ -36,6 +36,7 @@ FLAGS: dict[str, Flag] = {
     "http": Flag(metavar="HOST:PORT"),
     "db": Flag(metavar="FILE"),
     "log_level": Flag(metavar="LEVEL"),
+    "field": Flag(metavar="XMIN,YMIN,XMAX,YMAX"),
 }
 """The flags' extras: the name ``--res`` kept from before the unit suffix, metavars (the rest is generated
 from :class:`~fusion_server.settings.FusionSettings`)."""
