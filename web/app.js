@@ -1,5 +1,5 @@
 // ScoutMap operator dashboard: wiring of the modules in js/ (state, view, raster, render, legend, live,
-// scouts, readout, paths) to the page's controls, the map canvas's pointer and keyboard input, and the
+// scouts, readout, paths, tasks) to the page's controls, the map canvas's pointer and keyboard input, and the
 // fusion server's REST and WebSocket API. No build step: native ES modules, nothing fetched from the
 // internet.
 
@@ -11,6 +11,7 @@ import { busy, checkViewCoverage, recolour, scheduleRefresh } from "./js/raster.
 import * as readout from "./js/readout.js";
 import { draw } from "./js/render.js";
 import * as scouts from "./js/scouts.js";
+import * as tasks from "./js/tasks.js";
 import { on, state } from "./js/state.js";
 import { fitBox, panBy, toMission, toScreen, view, zoomAt } from "./js/view.js";
 
@@ -34,6 +35,7 @@ function requestRender() {
     const dpr = window.devicePixelRatio || 1;
     ctx.setTransform(dpr, 0, 0, dpr, 0, 0);
     draw(ctx);
+    tasks.drawTasks(ctx);
     checkViewCoverage();
   });
 }
@@ -89,6 +91,7 @@ on("meta", (meta) => {
 
 on("scouts", requestRender);
 on("paths", requestRender);
+on("tasks", requestRender);
 on("conn", (value) => {
   const el = $("conn-status");
   el.dataset.state = value;
@@ -239,7 +242,7 @@ canvas.addEventListener("pointerup", (e) => {
   $("map-pane").classList.remove("dragging");
   if (!wasDrag) {
     const [x, y] = toMission(...localPoint(e));
-    paths.clickAt(x, y);
+    if (state.mode === "send") tasks.clickAt(x, y); else paths.clickAt(x, y);
   }
 });
 canvas.addEventListener("pointercancel", () => { drag = null; $("map-pane").classList.remove("dragging"); });
@@ -342,6 +345,7 @@ function switchMission(m) {
   live.connect(m, liveHandlers);
   scheduleRefresh(true);
   scouts.loadAgents().catch(console.error);
+  tasks.start();
 }
 
 async function loadMissions() {

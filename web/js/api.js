@@ -107,3 +107,15 @@ export function parseNpy(buffer) {
     : new Float32Array(buffer.slice(offset, offset + count * 4));
   return { shape, data };
 }
+
+// ---- exploration (js/tasks.js) ----
+
+export const tasks = (m) => getJson(`${mission(m)}/tasks`);
+export const coverage = (m, blockM) => getJson(`${mission(m)}/coverage`, { block_m: String(blockM) });
+/** PUT an operator override: target [x, y] sends the scout there, null clears it. */
+export async function putTask(m, agent, target) {
+  const resp = await fetch(`${mission(m)}/tasks/${encodeURIComponent(agent)}`, {
+    method: "PUT", headers: { "Content-Type": "application/json" }, body: JSON.stringify({ target }),
+  });
+  return (await check(resp)).json();
+}
