@@ -90,3 +90,20 @@ def test_arriving_at_the_target_gives_a_new_one(client: zenoh.Session, registry:
     second = _tasks(client, keys.fused_task("m1", "scout-1"))["scout-1"]
     assert second.target is not None and second.target != first.target
     assert math.dist(second.path[0], first.target) < 1e-9
+
+
+def test_the_started_service_answers_task_queries(tmp_path: Path, free_endpoint: str) -> None:
+    """The wiring: FusionService declares the queryable with its own Exploration (settings' field)."""
+    from fusion_server.service import FusionService
+
+    settings = FusionSettings(listen=[free_endpoint], db=tmp_path / "svc.sqlite", field="-4,-4,4,4")
+    with FusionService(settings) as svc:
+        with svc.registry.lock:
+            svc.registry.create_mission("m2").agent("scout-9").observe_status(
+                _status(1.0, 1.0, 1.0).model_copy(update={"mission": "m2", "agent": "scout-9"}), time.time(), 0.5, 1.0)
+        svc.registry.set_online("m2", "scout-9", True)
+        cfg = zenoh.Config.from_json5(zenoh_config_json("client", connect=[free_endpoint]))
+        with zenoh.open(cfg) as session:
+            task = _tasks(session, keys.fused_task("m2", "scout-9"))["scout-9"]
+    assert task.reason == "frontier" and task.target is not None
+    assert all(-4 <= v <= 4 for v in task.target)
