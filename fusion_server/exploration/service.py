@@ -50,18 +50,26 @@ class MissionPlan:
     covered: float
     """Share of the field's blocks holding a known cell."""
     grid: MapGrid
+    get_tile: GetTile
+    """The map this plan was made on (tiles read once)."""
     paths: dict[str, list[tuple[float, float]]] = dc_field(default_factory=dict)
 
 
 def _getter(registry: Registry, mm: MissionMap, agent: str | None = None) -> GetTile:
+    """``get_tile`` over the fused map (or one agent's part), the lock taken per tile, each tile read once
+    (a plan reads every layer of the same tiles several times)."""
     with registry.lock:
         present = set(mm.tiles())
+    cache: dict[tuple[int, int], TileData | None] = {}
 
     def get_tile(tx: int, ty: int) -> TileData | None:
-        if (tx, ty) not in present:
+        key = (tx, ty)
+        if key not in present:
             return None
-        with registry.lock:
-            return mm.fused_tile(tx, ty) if agent is None else mm.agent_tile(agent, tx, ty)
+        if key not in cache:
+            with registry.lock:
+                cache[key] = mm.fused_tile(tx, ty) if agent is None else mm.agent_tile(agent, tx, ty)
+        return cache[key]
 
     return get_tile
 
@@ -147,8 +155,11 @@ class Exploration:
             if fg.nx * fg.ny > paths.MAX_PLAN_CELLS:
                 raise RequestError(f"the field's {fg.nx}×{fg.ny} cells exceed the planner's limit of "
                                    f"{paths.MAX_PLAN_CELLS} cells")
-            get_tile = _getter(self.registry, mm)
-            grid = MapGrid.read(get_tile, fg, self.weights, self._prior(mm, get_tile), MARGIN_CELLS)
+            if old is not None and old.key[0] == version and (old.field, old.block_m) == (fg.field, fg.block_m):
+                get_tile, grid = old.get_tile, old.grid  # only statuses or overrides changed
+            else:
+                get_tile = _getter(self.registry, mm)
+                grid = MapGrid.read(get_tile, fg, self.weights, self._prior(mm, get_tile), MARGIN_CELLS)
             planner = self._planners.setdefault(m, Planner(self.config))
             if self.store.planner_lock(m):
                 result = planner.step(grid, scouts.values(), overrides)
@@ -160,7 +171,8 @@ class Exploration:
             bk = grid.block_known()
             fb = grid.frontier_blocks() & ~bk
             frontier = [fg.block_centre(int(bx), int(by)) for by, bx in zip(*np.nonzero(fb), strict=True)]
-            plan = MissionPlan(key, fg.field, fg.block_m, assignments, scouts, frontier, float(bk.mean()), grid)
+            plan = MissionPlan(key, fg.field, fg.block_m, assignments, scouts, frontier, float(bk.mean()), grid,
+                               get_tile)
             self._plans[m] = plan
             return plan
 
@@ -188,9 +200,11 @@ class Exploration:
         cached = plan.paths.get(agent)
         if cached is not None and cached[-1] == target:
             return cached
-        s = plan.scouts[agent]
+        s = plan.scouts.get(agent)
+        if s is None:  # a claim from an earlier plan (another replica plans): no position to start from
+            return [target]
         mm = self._mission(m)
-        get_tile = _getter(self.registry, mm)
+        get_tile = plan.get_tile
         margin = MARGIN_CELLS * mm.res_m
         region = paths.plan_region(plan.field, (s.x, s.y), target, margin)
         try:
