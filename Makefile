@@ -25,6 +25,7 @@ lint: $(STAMP)  ## ruff, then mypy (schemas strict, see pyproject.toml)
 bench: $(STAMP)
 	$(BIN)/python bench/agent_frames.py
 	$(BIN)/python bench/ingest.py
+	$(BIN)/python bench/exploration.py
 	$(BIN)/sim-fleet bench --quick
 
 zenohd:  ## the real Zenoh router, built once into ~/.cache/scoutmap (deploy/zenohd.py)
