@@ -22,7 +22,8 @@ scouts as their own statuses describe them and the operator overrides, and retur
   ``avoid_abandoned_s``), and when the scout falls or goes offline (its claim is released, it gets no
   target).
 - **Operator overrides** win over the planner until the scout reaches them (``reached_overrides`` tells
-  the caller to clear them) or the operator clears them.
+  the caller to clear them) or the operator clears them; the override's block counts as claimed, so a
+  scout the planner had sent to that block gets another target.
 
 Nothing here reads a clock: time is each scout's own mission time, so a step depends only on its inputs
 and on the statuses seen before (asking for a task changes nothing).
@@ -167,7 +168,7 @@ class Planner:
                     free.append(s)
                     continue
                 if claim is None or claim.reason != "operator" or claim.target != override:
-                    claim = self._new_claim(s, override, None, "operator")
+                    claim = self._new_claim(s, override, grid.field.block_of(*override), "operator")
                 else:
                     self._track(claim, s)
                 self._claims[s.agent] = claim
@@ -190,6 +191,13 @@ class Planner:
                     self._claims.pop(s.agent, None)
                     claim = None
             if claim is None:
+                free.append(s)
+        # an operator's target takes its block: a scout the planner sent there is re-planned
+        operator_blocks = {c.block: a for a, c in self._claims.items() if c.reason == "operator" and c.block}
+        for s in scouts:
+            c = self._claims.get(s.agent)
+            if c is not None and c.reason == "frontier" and operator_blocks.get(c.block, s.agent) != s.agent:
+                del self._claims[s.agent]
                 free.append(s)
         if free:
             self._assign(grid, block_known, free)

@@ -245,6 +245,16 @@ def test_an_operator_override_wins_until_reached_then_the_planner_resumes() -> N
     assert reached.reached_overrides == ["a"] and reached.assignments["a"].reason == "frontier"
 
 
+def test_an_override_takes_its_block_from_the_scout_the_planner_sent_there() -> None:
+    planner = Planner(PlannerConfig(separation_m=0.0))
+    g = grid_of([(4.0, 0.0, 7.9, 7.9)])
+    first = planner.step(g, [scout("a", 5.0, 4.0), scout("b", 9.0, 4.0)], {}).assignments
+    assert first["a"].target is not None and first["a"].block is not None
+    after = planner.step(g, [scout("a", 5.0, 4.0, 1.0), scout("b", 9.0, 4.0, 1.0)], {"b": first["a"].target})
+    assert after.assignments["b"].reason == "operator" and after.assignments["b"].block == first["a"].block
+    assert after.assignments["a"].reason == "frontier" and after.assignments["a"].block != first["a"].block
+
+
 def test_clearing_an_override_returns_the_scout_to_the_planner() -> None:
     planner = Planner()
     g = grid_of([(4.0, 0.0, 7.9, 7.9)])
