@@ -196,7 +196,8 @@ class Planner:
         operator_blocks = {c.block: a for a, c in self._claims.items() if c.reason == "operator" and c.block}
         for s in scouts:
             c = self._claims.get(s.agent)
-            if c is not None and c.reason == "frontier" and operator_blocks.get(c.block, s.agent) != s.agent:
+            if c is not None and c.block is not None and c.reason == "frontier" \
+                    and operator_blocks.get(c.block, s.agent) != s.agent:
                 del self._claims[s.agent]
                 free.append(s)
         if free:
