@@ -176,6 +176,11 @@ class Exploration:
             self._plans[m] = plan
             return plan
 
+    def claims(self, m: str) -> dict[str, Assignment]:
+        """The targets the mission's planner holds now (empty before its first step)."""
+        planner = self._planners.get(m)
+        return planner.claims() if planner is not None else {}
+
     def task(self, m: str, agent: str) -> Task:
         """The task message of ``agent``: target, path from its last position, reason."""
         try:

@@ -9,8 +9,10 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 import zenoh
+from polling import wait_for
 
 from fusion_server.exploration.service import Exploration
 from fusion_server.ingest import Ingest
@@ -18,7 +20,7 @@ from fusion_server.registry import Registry
 from fusion_server.settings import FusionSettings
 from fusion_server.zenoh_io import ZenohIO
 from schemas import codec, keys
-from schemas.messages import AgentStatus, Pose, Task, Twist
+from schemas.messages import AgentStatus, Pose, StatsLayer, Task, TileDelta, Twist
 from schemas.zenoh_config import zenoh_config_json
 
 
@@ -107,3 +109,37 @@ def test_the_started_service_answers_task_queries(tmp_path: Path, free_endpoint:
             task = _tasks(session, keys.fused_task("m2", "scout-9"))["scout-9"]
     assert task.reason == "frontier" and task.target is not None
     assert all(-4 <= v <= 4 for v in task.target)
+
+
+def test_a_scout_whose_token_disappears_loses_its_target_over_zenoh(tmp_path: Path, free_endpoint: str) -> None:
+    """End to end through the router and the ingest: a scout with a liveliness token, a delta and a status
+    gets a target; when its token goes, its task becomes no_target and the claim is released."""
+    from fusion_server.service import FusionService
+
+    settings = FusionSettings(listen=[free_endpoint], db=tmp_path / "svc.sqlite", field="-4,-4,4,4")
+    one = StatsLayer(k=np.array([0], "<u2"), n=np.array([1], "<u4"), mean=np.zeros(1), m2=np.zeros(1),
+                     min=np.zeros(1, "<f4"), max=np.zeros(1, "<f4"))
+    delta = TileDelta(mission="m3", agent="scout-5", epoch=1, tile=(0, 0), res=0.25, seq=1, t=1.0,
+                      layers={"elevation": one})
+    status = _status(0.1, 0.1, 1.0).model_copy(update={"mission": "m3", "agent": "scout-5"})
+    with FusionService(settings) as svc:
+        cfg = zenoh.Config.from_json5(zenoh_config_json("client", connect=[free_endpoint]))
+        with zenoh.open(cfg) as session:
+            token = session.liveliness().declare_token(keys.agent_token("m3", "scout-5"))
+
+            def seen() -> bool:
+                session.put(keys.delta("m3", "scout-5", 0, 0), codec.encode(delta))
+                session.put(keys.status("m3", "scout-5"), codec.encode(status))
+                with svc.registry.lock:
+                    mm = svc.registry.mission("m3")
+                    info = mm.agents.get("scout-5") if mm is not None else None
+                    return info is not None and info.pose is not None and info.online
+
+            assert wait_for(seen, timeout_s=10.0, every_s=0.2)
+            task = _tasks(session, keys.fused_task("m3", "scout-5"))["scout-5"]
+            assert task.reason == "frontier" and task.target is not None
+            token.undeclare()
+            assert wait_for(lambda: not svc.registry.is_online("m3", "scout-5"), timeout_s=10.0)
+            gone = _tasks(session, keys.fused_task("m3", "scout-5"))["scout-5"]
+            assert (gone.target, gone.reason) == (None, "no_target")
+            assert "scout-5" not in svc.exploration.claims("m3")
