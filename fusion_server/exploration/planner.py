@@ -19,7 +19,8 @@ scouts as their own statuses describe them and the operator overrides, and retur
   ``reached`` for that target), when its block becomes known (someone mapped it), when the scout
   abandons it (status ``abandoned`` for that target, or no progress of ``progress_m`` toward it for
   ``abandon_after_s`` of its mission time; the block is then avoided by everyone for
-  ``avoid_abandoned_s``), and when the scout falls or goes offline (its claim is released, it gets no
+  ``avoid_abandoned_s``; a reached block for ``avoid_reached_s``, until its cells arrive), and when the
+  scout falls or goes offline (its claim is released, it gets no
   target).
 - **Operator overrides** win over the planner until the scout reaches them (``reached_overrides`` tells
   the caller to clear them) or the operator clears them; the override's block counts as claimed, so a
@@ -63,6 +64,9 @@ class PlannerConfig:
     """Progress toward the target that counts (above the pose noise of a standing scout)."""
     avoid_abandoned_s: float = 120.0
     """Mission time an abandoned block stays out of every scout's candidates."""
+    avoid_reached_s: float = 10.0
+    """Mission time a reached block stays out of the candidates: the scout's deltas (every 0.5 s) may
+    reach the map after its status says it arrived, and the block must not be handed out again."""
     overhead_cost: float = 3.0
     """Cost added to every trip (about 2 m of typical ground): prefers trips that gain several blocks."""
     unknown_cost: float = 1.5
@@ -75,7 +79,7 @@ class PlannerConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-        for name in ("separation_m", "avoid_abandoned_s", "overhead_cost", "unknown_cost"):
+        for name in ("separation_m", "avoid_abandoned_s", "avoid_reached_s", "overhead_cost", "unknown_cost"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
@@ -187,6 +191,8 @@ class Planner:
                     out.abandoned.append(s.agent)
                     if claim.block is not None:
                         self._avoid[claim.block] = s.t + cfg.avoid_abandoned_s
+                elif done and claim.block is not None:  # reached; its cells may not have arrived yet
+                    self._avoid[claim.block] = max(self._avoid.get(claim.block, 0.0), s.t + cfg.avoid_reached_s)
                 if done or abandoned:
                     self._claims.pop(s.agent, None)
                     claim = None

@@ -225,6 +225,17 @@ def test_arrival_or_a_mapped_target_block_gives_a_new_target() -> None:
     assert again.block not in (first.block, arrived.block)
 
 
+def test_a_reached_block_whose_cells_have_not_arrived_is_not_handed_out_again() -> None:
+    planner = Planner(PlannerConfig(separation_m=0.0))
+    g = grid_of([(4.0, 0.0, 7.9, 7.9)])
+    first = planner.step(g, [scout("a", 5.0, 4.0)], {}).assignments["a"]
+    assert first.target is not None
+    # the status says it arrived, the map does not show the block yet (deltas lag the status)
+    for t in (5.0, 6.0, 14.0):
+        again = planner.step(g, [scout("a", *first.target, t)], {}).assignments["a"]
+        assert again.block != first.block
+
+
 def test_everything_known_is_covered() -> None:
     got = Planner().step(grid_of([FIELD]), [scout("a", 1.0, 1.0)], {}).assignments["a"]
     assert (got.target, got.reason) == (None, "covered")
