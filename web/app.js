@@ -293,6 +293,7 @@ function exportPng() {
   const c = out.getContext("2d");
   c.setTransform(dpr, 0, 0, dpr, 0, 0);
   draw(c, { exportMode: true });
+  tasks.drawTasks(c);
   drawLegend(c, 12, view.height - 20 - 84);
   const version = state.meta ? state.meta.version : 0;
   c.fillStyle = "rgba(13,17,23,0.85)";
