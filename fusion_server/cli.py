@@ -24,6 +24,7 @@ import uvicorn
 from fusion_server.app import create_app
 from fusion_server.errors import SettingsError
 from fusion_server.settings import FusionSettings, load_settings
+from fusion_server.zenoh_acl import check_zenoh_security
 from schemas.settings_cli import Flag, add_settings_arguments, overrides_from_args
 
 log = logging.getLogger("fusion_server")
@@ -34,8 +35,12 @@ FLAGS: dict[str, Flag] = {
     "listen": Flag(metavar="ENDPOINT"),
     "connect": Flag(metavar="ENDPOINT"),
     "http": Flag(metavar="HOST:PORT"),
-    "db": Flag(metavar="FILE"),
+    "db": Flag(metavar="FILE|URL"),
     "log_level": Flag(metavar="LEVEL"),
+    "zenoh_password_file": Flag(metavar="FILE"),
+    "tls_cert": Flag(metavar="PEM"),
+    "tls_key": Flag(metavar="PEM"),
+    "tls_ca": Flag(metavar="PEM"),
     "field": Flag(metavar="XMIN,YMIN,XMAX,YMAX"),
 }
 """The flags' extras: the name ``--res`` kept from before the unit suffix, metavars (the rest is generated
@@ -46,7 +51,7 @@ def build_parser() -> argparse.ArgumentParser:
     """Every field of :class:`~fusion_server.settings.FusionSettings` as a flag (generated; see ``FLAGS``)."""
     p = argparse.ArgumentParser(
         prog="fusion-server",
-        description="Fuse the scouts' terrain maps (Zenoh ingest, SQLite store) and serve them over HTTP "
+        description="Fuse the scouts' terrain maps (Zenoh ingest, SQLite or PostgreSQL store) and serve them over HTTP "
                     "(REST, WebSocket, dashboard). Every flag can also be set as SCOUTMAP_<FLAG> or in the "
                     "--config TOML file; flags win over the environment, which wins over the file.",
     )
@@ -111,6 +116,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         settings = settings_from_args(args)
         settings.http_host_port  # noqa: B018 - validate host:port before anything starts
+        check_zenoh_security(settings)
     except SettingsError as err:
         print(f"fusion-server: {err}", file=sys.stderr)
         return EXIT_USAGE

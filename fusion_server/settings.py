@@ -38,15 +38,18 @@ from schemas.settings import (
     SettingsFileError,
     load_program_settings,
 )
+from schemas.zenoh_config import ZenohSecurity
 
 ZenohModeName = Literal["router", "peer", "client"]
 _PLAN = PlannerConfig()
 """The planner's defaults, the one source of the ``explore_*`` defaults."""
 
 
-class FusionSettings(ProgramSettings, MapParams):
+class FusionSettings(ProgramSettings, MapParams, ZenohSecurity):
     """Every option of ``fusion-server`` (docs/design.md "Processes"); units in the names. ``res_m`` and
-    ``gia_support`` (inherited) are the map parameters of missions the server creates."""
+    ``gia_support`` (inherited) are the map parameters of missions the server creates; ``zenoh_user``,
+    ``zenoh_password_file`` and ``tls_*`` (inherited from ``ZenohSecurity``) are its own credentials and
+    certificates on every Zenoh link."""
 
     model_config = ProgramSettings.model_config  # the settings behaviour, not the mixins' plain one
     TOML_TABLE: ClassVar[str | None] = "fusion_server"
@@ -60,7 +63,11 @@ class FusionSettings(ProgramSettings, MapParams):
     mode: ZenohModeName | None = Field(default=None, description="override the router/client choice")
     # ---- HTTP and storage -----------------------------------------------------------------------
     http: str = Field(default="127.0.0.1:8000", description="host:port of the REST/WebSocket server")
-    db: Path = Field(default=Path("./scoutmap.sqlite"), description="SQLite file (WAL)")
+    db: Path | str = Field(default=Path("./scoutmap.sqlite"),
+                           description="SQLite file (WAL) or a postgresql:// URL (several replicas)")
+    store_poll_s: float = Field(default=2.0, gt=0,
+                                description="PostgreSQL: period of the pickup of other replicas' rows")
+    store_retry_max_s: float = Field(default=5.0, gt=0, description="longest wait between two failed commits")
     # ---- security (docs/design.md "Security"; off without ``auth``) -----------------------------
     auth: Path | None = Field(default=None, description="security file (TOML): Zenoh users, REST tokens")
     # ---- ingest ---------------------------------------------------------------------------------
@@ -97,6 +104,14 @@ class FusionSettings(ProgramSettings, MapParams):
             except FieldError as err:
                 raise ValueError(str(err)) from None
         return value
+
+    @field_validator("db", mode="before")
+    @classmethod
+    def _db_path_or_url(cls, value: Any) -> Path | str:
+        """A ``postgresql://`` URL stays text; anything else is a SQLite file path."""
+        if isinstance(value, str) and value.startswith(("postgresql://", "postgres://")):
+            return value
+        return Path(value)
 
     # ---- derived --------------------------------------------------------------------------------
 

@@ -24,17 +24,19 @@ from collections.abc import Callable, Iterator
 import zenoh
 
 from fusion_server import task_io
+from fusion_server.errors import SettingsError
 from fusion_server.exploration.service import Exploration
 from fusion_server.fused_map import MissionMap
 from fusion_server.ingest import Ingest, Item
 from fusion_server.registry import Registry
 from fusion_server.settings import FusionSettings
+from fusion_server.zenoh_acl import RouterAuth, embedded_router_auth
 from schemas import codec, keys
 from schemas.codec import TileHeader
 from schemas.limits import GiaSupport
 from schemas.messages import AppliedList, FusedUpdates, TileState
 from schemas.tile import TileData
-from schemas.zenoh_config import zenoh_config_json
+from schemas.zenoh_config import ZenohSecurityError, secured_config_json
 
 log = logging.getLogger(__name__)
 
@@ -42,11 +44,36 @@ TileReq = tuple[str, str, int, int]
 """``(mission, agent, tx, ty)``."""
 
 
-def session_config(settings: FusionSettings) -> zenoh.Config:
-    """Router (listening) by default, client of ``connect`` routers when given (settings docstring)."""
+def session_config(settings: FusionSettings, router_auth: RouterAuth | None = None) -> zenoh.Config:
+    """Router (listening) by default, client of ``connect`` routers when given (settings docstring); with
+    ``router_auth`` the router checks its clients' passwords and applies the access-control policy. The
+    server's own ``--zenoh-user`` / ``--zenoh-password-file`` and TLS files apply to every link."""
     mode = settings.zenoh_mode
     listen = settings.listen if mode != "client" else []
-    return zenoh.Config.from_json5(zenoh_config_json(mode, listen=listen, connect=settings.connect))
+    try:
+        text = secured_config_json(
+            mode, settings, listen=listen, connect=settings.connect,
+            users_file=router_auth.users_file if router_auth else None,
+            access_control=router_auth.access_control if router_auth else None)
+        return zenoh.Config.from_json5(text)
+    except ZenohSecurityError as err:
+        raise SettingsError(str(err)) from None
+
+
+def open_session(settings: FusionSettings) -> zenoh.Session:
+    """The server's session, opened. With ``--auth`` on a router, the users' dictionary exists only while
+    the session opens (Zenoh reads it then): no password file outlives the start, even after a SIGKILL."""
+    if settings.auth is None or settings.zenoh_mode == "client":
+        if settings.auth is not None:
+            log.info("--auth: the routers this client joins check the Zenoh users (their config: "
+                     "python -m fusion_server.zenoh_acl)")
+        return zenoh.open(session_config(settings))
+    if settings.connect:
+        log.warning("--auth on a router that also dials %d router(s): its default-deny policy has no subject "
+                    "for them (a password identifies only the dialer), so what they send is refused; run the "
+                    "server as their client instead (docs/security-zenoh.md)", len(settings.connect))
+    with embedded_router_auth(settings.auth, settings.zenoh_user) as router_auth:
+        return zenoh.open(session_config(settings, router_auth))
 
 
 class Resyncer:
@@ -158,13 +185,16 @@ class ZenohIO:
         self.resyncer: Resyncer | None = None
         self._ke_cache: dict[str, zenoh.KeyExpr] = {}
         self._deltas: zenoh.handlers.Handler[zenoh.Sample] | None = None
+        self.applied_of: Callable[[MissionMap, str], list[tuple[int, int, int, int]]] = MissionMap.applied
+        """What ``fused/applied`` answers for ``(mission map, agent)``: the in-memory seqs by default;
+        the service answers what its store holds (called under the registry lock)."""
         self.exploration: Exploration | None = None
         """Answers ``fused/task`` queries when set (FusionService sets it)."""
 
     @contextlib.contextmanager
     def open(self) -> Iterator[ZenohIO]:
         """Open the session and declare everything; leaving the block undeclares and closes it."""
-        with zenoh.open(session_config(self.settings)) as session:
+        with open_session(self.settings) as session:
             self.session = session
             self.resyncer = Resyncer(session, self.ingest, self.registry, self.settings)
             self.resyncer.start()
@@ -283,7 +313,7 @@ class ZenohIO:
         with self.registry.lock:
             if parsed is not None and parsed.kind == "fused_applied" and parsed.agent is not None:
                 mm = self.registry.mission(parsed.mission)
-                applied = mm.applied(parsed.agent) if mm is not None else []
+                applied = self.applied_of(mm, parsed.agent) if mm is not None else []
                 replies.append((selector, codec.encode(AppliedList(applied=applied))))
             else:
                 query_ke = zenoh.KeyExpr(selector)
@@ -291,7 +321,7 @@ class ZenohIO:
                     for agent in sorted(mm.agents):
                         key = keys.fused_applied(mm.mission, agent)
                         if query_ke.intersects(self._ke(key)):
-                            replies.append((key, codec.encode(AppliedList(applied=mm.applied(agent)))))
+                            replies.append((key, codec.encode(AppliedList(applied=self.applied_of(mm, agent)))))
         return replies
 
     def _tile_replies(self, selector: str) -> list[tuple[str, bytes]]:

@@ -11,9 +11,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from fusion_server.errors import StoreError
 from fusion_server.exploration.field import FieldError, FieldGrid, field_around, parse_field
 from fusion_server.exploration.grid import MapGrid, frontier
-from fusion_server.exploration.overrides import MemoryTaskStore
+from fusion_server.exploration.overrides import MemoryTaskStore, ServiceTaskStore
 from fusion_server.exploration.planner import Planner, PlannerConfig, ScoutView
 from fusion_server.exploration.travel import cost_graph, travel_costs
 
@@ -290,3 +291,42 @@ def test_memory_store_round_trip() -> None:
     assert store.task_overrides("m") == {"a": (1.0, 2.0)} and store.task_overrides("other") == {}
     store.clear_task_override("m", "a")
     assert store.task_overrides("m") == {}
+
+
+class _FailingStore(MemoryTaskStore):
+    """A store whose database went away after ``ok`` calls."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.ok = True
+
+    def planner_lock(self, mission: str) -> bool:
+        if not self.ok:
+            raise StoreError("database unreachable")
+        return True
+
+    def task_overrides(self, mission: str) -> dict[str, tuple[float, float]]:
+        if not self.ok:
+            raise StoreError("database unreachable")
+        return super().task_overrides(mission)
+
+    def save_task_override(self, mission: str, agent: str, x_m: float, y_m: float, t: float) -> None:
+        if not self.ok:
+            raise StoreError("database unreachable")
+        super().save_task_override(mission, agent, x_m, y_m, t)
+
+
+def test_the_service_store_falls_back_to_memory_and_survives_a_failing_database() -> None:
+    current: list[MemoryTaskStore | None] = [None]
+    store = ServiceTaskStore(lambda: current[0])
+    store.save_task_override("m", "a", 1.0, 2.0, 0.0)  # no service store yet: memory
+    assert store.task_overrides("m") == {"a": (1.0, 2.0)} and store.planner_lock("m")
+    db = _FailingStore()
+    current[0] = db
+    db.save_task_override("m", "b", 3.0, 4.0, 0.0)
+    assert store.task_overrides("m") == {"b": (3.0, 4.0)}
+    db.ok = False
+    assert store.task_overrides("m") == {"b": (3.0, 4.0)}  # the last answer
+    assert not store.planner_lock("m")  # plan nothing rather than twice
+    with pytest.raises(StoreError):
+        store.save_task_override("m", "c", 0.0, 0.0, 0.0)  # the operator hears about it

@@ -111,6 +111,24 @@ def test_the_started_service_answers_task_queries(tmp_path: Path, free_endpoint:
     assert all(-4 <= v <= 4 for v in task.target)
 
 
+
+def test_overrides_live_in_the_services_store_and_survive_a_restart(tmp_path: Path, free_endpoint: str) -> None:
+    from fusion_server.service import FusionService
+
+    settings = FusionSettings(listen=[free_endpoint], db=tmp_path / "svc.sqlite", field="-4,-4,4,4")
+    status = _status(1.0, 1.0, 1.0).model_copy(update={"mission": "m4", "agent": "scout-9"})
+    for round_ in range(2):
+        with FusionService(settings) as svc:
+            with svc.registry.lock:
+                svc.registry.create_mission("m4").agent("scout-9").observe_status(status, time.time(), 0.5, 1.0)
+            svc.registry.set_online("m4", "scout-9", True)
+            if round_ == 0:
+                svc.exploration.set_override("m4", "scout-9", (-3.0, 2.5))
+            assert svc.store is not None and svc.store.task_overrides("m4") == {"scout-9": (-3.0, 2.5)}
+            task = svc.exploration.task("m4", "scout-9")
+            assert (task.target, task.reason) == ((-3.0, 2.5), "operator")
+
+
 def test_a_scout_whose_token_disappears_loses_its_target_over_zenoh(tmp_path: Path, free_endpoint: str) -> None:
     """End to end through the router and the ingest: a scout with a liveliness token, a delta and a status
     gets a target; when its token goes, its task becomes no_target and the claim is released."""
