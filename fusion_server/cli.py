@@ -41,6 +41,7 @@ FLAGS: dict[str, Flag] = {
     "tls_cert": Flag(metavar="PEM"),
     "tls_key": Flag(metavar="PEM"),
     "tls_ca": Flag(metavar="PEM"),
+    "field": Flag(metavar="XMIN,YMIN,XMAX,YMAX"),
 }
 """The flags' extras: the name ``--res`` kept from before the unit suffix, metavars (the rest is generated
 from :class:`~fusion_server.settings.FusionSettings`)."""

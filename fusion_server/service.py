@@ -27,6 +27,8 @@ from collections.abc import Iterable, Iterator
 from typing import Any
 
 from fusion_server.errors import FusionError, StoreError
+from fusion_server.exploration.overrides import ServiceTaskStore
+from fusion_server.exploration.service import Exploration
 from fusion_server.fused_map import ContributionSnapshot, MissionMap
 from fusion_server.ingest import Ingest
 from fusion_server.registry import Registry
@@ -68,6 +70,9 @@ class FusionService:
                                  dead_letter_keep=settings.dead_letter_keep)
         self.ingest = Ingest(self.registry, settings)
         self.io = ZenohIO(self.registry, self.ingest, settings)
+        self.exploration = Exploration(self.registry, settings.field_bbox, settings.planner_config(),
+                                       ServiceTaskStore(lambda: self.store))
+        self.io.exploration = self.exploration
         self.ingest.set_outputs(self.io.publish_updates, self.io.request_resync)
         self.io.applied_of = self.committed_applied
         self._writer: StoreWriter | None = None
