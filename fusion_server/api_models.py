@@ -253,3 +253,31 @@ class ErrorBody(BaseModel):
 
     error: str
     detail: Any
+
+
+# ---- admin ----------------------------------------------------------------------------------------
+
+MAX_DEAD_LETTERS = 10_000
+"""Most dead letters one request returns (the server keeps ``dead_letter_keep`` of them)."""
+
+
+class DeadLetter(BaseModel):
+    """A wire message the ingest refused, kept for inspection (its first bytes only)."""
+
+    time: float = Field(description="wall clock (unix s) of the refusal")
+    reason: str = Field(description="the counter name: rejected_<reason> in /metrics")
+    key: str = Field(description="the Zenoh key it arrived on")
+    head: str = Field(description="its first bytes, hex")
+    size: int = Field(description="its full size (bytes)")
+    message: str = Field(description="why it was refused")
+
+
+class DeadLetterList(BaseModel):
+    dead_letters: list[DeadLetter] = Field(description="newest first")
+
+
+class MissionDeleted(BaseModel):
+    mission: str
+    tiles: int = Field(description="fused tiles the mission had")
+    agents: int = Field(description="agents the mission had")
+    stored_contributions: int = Field(description="contributions removed from the store")

@@ -5,7 +5,12 @@
 starts it (store, ingest, Zenoh session) and stops it at shutdown; a ``service`` passed in (tests,
 ``sim-fleet demo``) is used as is and its owner starts and stops it. Handlers find everything on
 ``app.state``: ``settings``, ``service``, ``registry``, ``live`` (the WebSocket fan-out), ``http_errors``,
-``prior_cache``, ``metrics`` (the prometheus_client registry ``/metrics`` writes).
+``prior_cache``, ``metrics`` (the prometheus_client registry ``/metrics`` writes), ``auth`` (the
+security file of ``--auth``, None without it: every route open; see :mod:`fusion_server.auth`).
+
+Middleware, outermost first: CORS only when ``cors_origins`` names origins (without it a browser page of
+another origin cannot read any answer), then :class:`~fusion_server.http_errors.BodyLimit` (413 above
+``max_body_bytes``).
 
 The dashboard is served at ``/`` from the installed package ``scoutmap_web`` (the repository's ``web/``
 folder, shipped as package data, see setup.py), found through ``importlib.resources`` so it works from a
@@ -21,11 +26,13 @@ from importlib import resources
 from pathlib import Path
 
 from fastapi import FastAPI
+from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import RedirectResponse
 from fastapi.staticfiles import StaticFiles
 
 from fusion_server import http_errors, metrics
-from fusion_server.routers import agents, live, meta, missions, paths
+from fusion_server.auth_file import load_auth_file
+from fusion_server.routers import admin, agents, live, meta, missions, paths
 from fusion_server.service import FusionService
 from fusion_server.settings import FusionSettings
 
@@ -83,8 +90,14 @@ def create_app(settings: FusionSettings | None = None, service: FusionService | 
     app.state.prior_cache = {}
     app.state.started_monotonic = time.monotonic()
     app.state.metrics = metrics.metrics_registry(app.state)
+    app.state.auth = load_auth_file(settings.auth) if settings.auth is not None else None
     http_errors.install(app)
-    for module in (meta, missions, paths, agents, live):
+    app.add_middleware(http_errors.BodyLimit, max_bytes=settings.max_body_bytes)
+    if settings.cors_origins:
+        app.add_middleware(CORSMiddleware, allow_origins=list(settings.cors_origins),
+                           allow_methods=["GET", "POST", "PUT", "DELETE"],
+                           allow_headers=["Authorization", "Content-Type"], allow_credentials=False)
+    for module in (meta, missions, paths, agents, live, admin):
         app.include_router(module.router)
     _mount_web(app, web_dir)
     return app

@@ -81,7 +81,12 @@ def serve(settings: FusionSettings) -> int:
     except OSError as err:
         log.error("cannot listen on http %s: %s", settings.http, err)
         return EXIT_STARTUP
-    app = create_app(settings)
+    try:
+        app = create_app(settings)  # reads the --auth security file
+    except SettingsError as err:
+        sock.close()
+        log.error("fusion-server: %s", err)
+        return EXIT_USAGE
     config = uvicorn.Config(app, log_level=settings.log_level.lower(), lifespan="on", access_log=False)
     server = uvicorn.Server(config)
 

@@ -58,6 +58,15 @@ class Registry:
                 self.counters["missions_created"] += 1
             return mm
 
+    def remove_mission(self, m: str) -> MissionMap | None:
+        """Forget mission ``m`` (``DELETE /api/v1/missions/{m}``); the map it had, None when unknown. A
+        later delta for ``m`` creates it anew, like any new mission."""
+        with self.lock:
+            mm = self.missions.pop(m, None)
+            if mm is not None:
+                self.counters["missions_deleted"] += 1
+            return mm
+
     # ---- presence -----------------------------------------------------------------------------
 
     def set_online(self, m: str, agent: str, online: bool) -> None:

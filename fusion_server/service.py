@@ -152,6 +152,26 @@ class FusionService:
         level = logging.ERROR if isinstance(err, StoreError) else logging.CRITICAL
         log.log(level, "group commit failed (retried next time): %s", err, exc_info=not isinstance(err, StoreError))
 
+    # ---- deleting a mission (DELETE /api/v1/missions/{m}) -------------------------------------
+
+    def delete_mission(self, mission: str) -> tuple[int, int, int]:
+        """Forget ``mission`` in memory, then in the store: ``(tiles, agents, stored contributions)``.
+
+        Under the registry lock the map leaves the registry and the pending writes of the mission are
+        dropped, so no later group commit writes it; a commit already collected before that is waited
+        for (:meth:`StoreWriter.flush`) before the rows are deleted on a connection of this thread."""
+        with self.registry.lock:
+            mm = self.registry.remove_mission(mission)
+            self._persisted_missions.discard(mission)
+            self.ingest.pending_agents = {k: v for k, v in self.ingest.pending_agents.items() if k[0] != mission}
+        tiles, agents = (len(mm.tiles()), len(mm.agents)) if mm is not None else (0, 0)
+        if self._writer is not None:
+            self._writer.flush(self.settings.stop_timeout_s)
+        with Store(self.settings.db, self.settings.dead_letter_keep) as store:
+            stored = store.delete_mission(mission)
+        log.info("mission %s deleted: %d tiles, %d agents, %d stored contributions", mission, tiles, agents, stored)
+        return tiles, agents, stored
+
     # ---- helpers for tests, the CLI and /metrics ----------------------------------------------
 
     def flush(self, timeout_s: float = 5.0) -> bool:

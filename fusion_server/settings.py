@@ -34,6 +34,7 @@ from schemas.settings import (
     LogLevel,
     ProgramSettings,
     SettingsFileError,
+    TextList,
     load_program_settings,
 )
 
@@ -59,6 +60,9 @@ class FusionSettings(ProgramSettings, MapParams):
     db: Path = Field(default=Path("./scoutmap.sqlite"), description="SQLite file (WAL)")
     # ---- security (docs/design.md "Security"; off without ``auth``) -----------------------------
     auth: Path | None = Field(default=None, description="security file (TOML): Zenoh users, REST tokens")
+    cors_origins: TextList = Field(
+        default_factory=list, description="origins allowed to call the REST API from a browser (CORS); none = closed")
+    max_body_bytes: int = Field(default=4 * 1024 * 1024, ge=1024, description="largest request body; larger = 413")
     # ---- ingest ---------------------------------------------------------------------------------
     ingest_queue: int = Field(default=65536, ge=16, description="bounded ingest queue (messages); full = drop")
     ingest_batch: int = Field(default=4096, ge=1, description="most messages merged in one batch")

@@ -196,6 +196,20 @@ class Store:
         return [{"time": t, "reason": r, "key": k, "head": bytes(h).hex(), "size": s, "message": m}
                 for t, r, k, h, s, m in reversed(rows)]
 
+    # ---- deleting a mission (DELETE /api/v1/missions/{m}) -------------------------------------
+
+    def delete_mission(self, mission: str) -> int:
+        """Remove the mission, its contributions and its agents in one transaction; the number of
+        contributions removed."""
+        try:
+            with self._db:
+                removed = self._db.execute("DELETE FROM contributions WHERE mission = ?", (mission,)).rowcount
+                self._db.execute("DELETE FROM agents WHERE mission = ?", (mission,))
+                self._db.execute("DELETE FROM missions WHERE id = ?", (mission,))
+        except sqlite3.Error as err:
+            raise StoreError(f"cannot delete mission {mission!r}: {err}") from None
+        return int(removed)
+
 
 class StoreWriter:
     """The store thread: every ``interval_s`` it asks ``collect()`` (which copies under the registry

@@ -1,5 +1,8 @@
 """One APIRouter per resource, and the dependencies they share (registry, mission, tile look-ups).
 
+Each router declares the role its routes need (``dependencies=[Depends(require(...))]``, see
+:mod:`fusion_server.auth`) and documents the 401/403 answers with :data:`AUTH_ERRORS`.
+
 Reading rule: the ingest thread is the only writer of the registry; handlers read under
 ``registry.lock``, one tile at a time (:func:`tile_getter`), so a large raster never stalls the ingest
 for longer than one tile copy. Handlers are plain ``def`` functions: FastAPI runs them in its thread
@@ -24,6 +27,13 @@ from schemas.tile import TileData
 
 ERRORS: dict[int | str, dict[str, object]] = {404: {"model": ErrorBody}, 422: {"model": ErrorBody}}
 """The error responses every resource documents in OpenAPI (one body shape, see http_errors)."""
+AUTH_ERRORS: dict[int | str, dict[str, object]] = {
+    401: {"model": ErrorBody, "description": "no bearer token where one is needed, or an unknown one"},
+    403: {"model": ErrorBody, "description": "the token's role is too weak for this route"},
+}
+"""The answers of the role check, documented on every router that declares a role."""
+BODY_ERRORS: dict[int | str, dict[str, object]] = {413: {"model": ErrorBody, "description": "body too large"}}
+"""The answer of routes with a request body to one over ``max_body_bytes``."""
 
 
 def get_registry(request: Request) -> Registry:

@@ -5,15 +5,17 @@ from __future__ import annotations
 import time
 from typing import Annotated
 
-from fastapi import APIRouter, Path, Query
+from fastapi import APIRouter, Depends, Path, Query
 
 from fusion_server.api_models import MAX_TRAIL_POINTS, AgentList, AgentView
+from fusion_server.auth import require
 from fusion_server.errors import NotFoundError
 from fusion_server.fused_map import AgentInfo
-from fusion_server.routers import ERRORS, MissionDep, RegistryDep
+from fusion_server.routers import AUTH_ERRORS, ERRORS, MissionDep, RegistryDep
 from schemas.limits import ID_PATTERN
 
-router = APIRouter(prefix="/api/v1/missions/{m}/agents", tags=["agents"])
+router = APIRouter(prefix="/api/v1/missions/{m}/agents", tags=["agents"], dependencies=[Depends(require("read"))],
+                   responses=AUTH_ERRORS)
 TrailMax = Annotated[int, Query(ge=0, le=MAX_TRAIL_POINTS, description="newest trail points returned")]
 
 

@@ -15,6 +15,10 @@ Protocol (server → client, JSON text frames)::
 A mission that does not exist yet is not an error (a dashboard may open before the first delta): the
 hello says ``"exists": false`` with version 0 and events follow once it exists. Client messages are read
 and ignored (they only tell us the connection is alive).
+
+Role ``read``: with ``--auth`` the token comes in the ``Authorization`` header or, from a browser, as the
+subprotocol ``bearer.<base64url>`` offered next to ``scoutmap.v1`` (:mod:`fusion_server.auth`); a
+refused client is closed before the handshake completes.
 """
 
 from __future__ import annotations
@@ -28,11 +32,12 @@ from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
-from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Depends, WebSocket, WebSocketDisconnect
 
+from fusion_server.auth import WS_SUBPROTOCOL, require, ws_subprotocols
 from schemas.limits import ID_PATTERN
 
-router = APIRouter(tags=["live"])
+router = APIRouter(tags=["live"], dependencies=[Depends(require("read"))])
 QUEUE_EVENTS = 256
 """Events buffered per connection before the oldest are dropped."""
 _ID = re.compile(ID_PATTERN)
@@ -102,7 +107,8 @@ async def live(websocket: WebSocket, m: str) -> None:
         return
     hub: LiveHub = websocket.app.state.live
     registry = websocket.app.state.registry
-    await websocket.accept()
+    # a client that offers subprotocols (the dashboard: ours and its bearer entry) must get one back
+    await websocket.accept(subprotocol=WS_SUBPROTOCOL if WS_SUBPROTOCOL in ws_subprotocols(websocket) else None)
     sub = hub.subscribe(m)  # before the hello: no event between the two is lost
     try:
         with registry.lock:

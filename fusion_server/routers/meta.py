@@ -1,17 +1,19 @@
-"""``/api/v1/health`` and ``/metrics`` (Prometheus text exposition format 0.0.4; the metric families are
-listed in :mod:`fusion_server.metrics`, whose collector ``app.state.metrics`` holds)."""
+"""``/api/v1/health`` (open) and ``/metrics`` (role ``read``; Prometheus text exposition format 0.0.4;
+the metric families are listed in :mod:`fusion_server.metrics`, whose collector ``app.state.metrics``
+holds)."""
 
 from __future__ import annotations
 
 import time
 from importlib import metadata
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Depends, Request
 from fastapi.responses import PlainTextResponse
 
 from fusion_server.api_models import Health
+from fusion_server.auth import require
 from fusion_server.metrics import CONTENT_TYPE, exposition
-from fusion_server.routers import RegistryDep
+from fusion_server.routers import AUTH_ERRORS, RegistryDep
 
 router = APIRouter(tags=["meta"])
 
@@ -31,6 +33,7 @@ def health(request: Request, registry: RegistryDep) -> Health:
                   version=_version())
 
 
-@router.get("/metrics", response_class=PlainTextResponse, summary="Prometheus text format")
+@router.get("/metrics", response_class=PlainTextResponse, summary="Prometheus text format",
+            dependencies=[Depends(require("read"))], responses=AUTH_ERRORS)
 def metrics(request: Request) -> PlainTextResponse:
     return PlainTextResponse(exposition(request.app.state.metrics), media_type=CONTENT_TYPE)

@@ -7,7 +7,7 @@ import json
 from typing import Annotated, Literal
 
 import numpy as np
-from fastapi import APIRouter, Path, Query
+from fastapi import APIRouter, Depends, Path, Query
 from fastapi.responses import Response
 
 from fusion_server import colormap
@@ -24,16 +24,18 @@ from fusion_server.api_models import (
     SlipValues,
     StatsValues,
 )
+from fusion_server.auth import require
 from fusion_server.errors import NotFoundError, RequestError
 from fusion_server.fused_map import MissionMap
 from fusion_server.registry import Registry
-from fusion_server.routers import ERRORS, MissionDep, RegistryDep, parse_bbox, tile_getter
+from fusion_server.routers import AUTH_ERRORS, ERRORS, MissionDep, RegistryDep, parse_bbox, tile_getter
 from schemas.cellstats import CELLSTATS_STATS, SLIP_STATS
 from schemas.geometry import TILE_CELLS, cell_of_position, flat_index, tile_of_cell
 from schemas.limits import LAYER_UNITS, LAYERS, SLIP_LAYER, STATS_LAYERS
 from schemas.raster import Raster, rasterize
 
-router = APIRouter(prefix="/api/v1/missions", tags=["missions"])
+router = APIRouter(prefix="/api/v1/missions", tags=["missions"], dependencies=[Depends(require("read"))],
+                   responses=AUTH_ERRORS)
 
 
 def _stats_of(layer: str) -> tuple[str, ...]:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Depends, Request
 
 from fusion_server import paths
 from fusion_server.api_models import (
@@ -16,10 +16,12 @@ from fusion_server.api_models import (
     PlanResponse,
     RankedEvaluation,
 )
+from fusion_server.auth import require
 from fusion_server.errors import RequestError
-from fusion_server.routers import ERRORS, MissionDep, RegistryDep, prior_of, tile_getter
+from fusion_server.routers import AUTH_ERRORS, BODY_ERRORS, ERRORS, MissionDep, RegistryDep, prior_of, tile_getter
 
-router = APIRouter(prefix="/api/v1/missions/{m}/paths", tags=["paths"])
+router = APIRouter(prefix="/api/v1/missions/{m}/paths", tags=["paths"], dependencies=[Depends(require("read"))],
+                   responses={**AUTH_ERRORS, **BODY_ERRORS})
 
 
 def _model(ev: paths.Evaluation) -> Evaluation:

@@ -1,6 +1,8 @@
 // REST client of the fusion server (docs/design.md "REST API"); every path is relative to the page, so the
 // dashboard also works behind a reverse proxy that mounts the server under a sub-path.
 
+import * as auth from "./auth.js";
+
 const BASE = "api/v1";
 
 /**
@@ -26,6 +28,20 @@ export function detailText(detail) {
   return JSON.stringify(detail);
 }
 
+/**
+ * fetch() with the stored token (auth.js); a 401 shows the token form and the request is sent again
+ * once the operator has entered a token, until the server accepts it.
+ */
+async function authFetch(url, init = {}) {
+  for (;;) {
+    const resp = await fetch(url, { ...init, headers: auth.withToken(init.headers || {}) });
+    if (resp.status !== 401) return resp;
+    let message = "";
+    try { message = detailText((await resp.json()).detail); } catch (_) { /* keep "" */ }
+    await auth.askToken(message);
+  }
+}
+
 async function check(resp) {
   if (resp.ok) return resp;
   let message = `${resp.status} ${resp.statusText}`;
@@ -41,11 +57,11 @@ async function check(resp) {
 
 async function getJson(path, params) {
   const url = params ? `${path}?${new URLSearchParams(params)}` : path;
-  return (await check(await fetch(url, { cache: "no-store" }))).json();
+  return (await check(await authFetch(url, { cache: "no-store" }))).json();
 }
 
 async function postJson(path, body) {
-  const resp = await fetch(path, {
+  const resp = await authFetch(path, {
     method: "POST", headers: { "Content-Type": "application/json" }, body: JSON.stringify(body),
   });
   return (await check(resp)).json();
@@ -76,7 +92,7 @@ export async function layerRaster(m, layer, { stat, smooth, bbox, agent }) {
   const params = { stat, smooth: String(smooth), format: "npy" };
   if (bbox) params.bbox = bbox.map((v) => String(v)).join(",");
   if (agent) params.agent = agent;
-  const resp = await check(await fetch(`${mission(m)}/layers/${encodeURIComponent(layer)}?${new URLSearchParams(params)}`,
+  const resp = await check(await authFetch(`${mission(m)}/layers/${encodeURIComponent(layer)}?${new URLSearchParams(params)}`,
     { cache: "no-store" }));
   const { shape, data } = parseNpy(await resp.arrayBuffer());
   const origin = (resp.headers.get("X-Raster-Origin") || "0,0").split(",").map(Number);

@@ -1,8 +1,11 @@
 // The live channel: WS /api/v1/missions/{m}/live. Tile events schedule a (throttled) re-fetch, agent
 // events move the scouts; a dropped connection is retried with backoff (0.5 s doubling to 5 s) and,
-// once back, everything on screen is re-fetched because events may have been missed meanwhile.
+// once back, everything on screen is re-fetched because events may have been missed meanwhile. With
+// --auth the token goes as a subprotocol (auth.js); a refused handshake is retried like a drop, and
+// the REST calls' 401 is what asks the operator for a token.
 
 import * as api from "./api.js";
+import { wsProtocols } from "./auth.js";
 import { emit, state } from "./state.js";
 
 const BACKOFF_MIN_MS = 500;
@@ -45,7 +48,7 @@ function open(m, mine, reconnecting) {
   setConn(reconnecting ? "reconnecting" : "connecting");
   let ws;
   try {
-    ws = new WebSocket(api.liveUrl(m));
+    ws = new WebSocket(api.liveUrl(m), wsProtocols()); // the token, if any, as a subprotocol
   } catch (err) {
     scheduleRetry(m, mine);
     return;
