@@ -5,10 +5,11 @@ holds)."""
 from __future__ import annotations
 
 import time
+from typing import Any
 from importlib import metadata
 
 from fastapi import APIRouter, Depends, Request
-from fastapi.responses import PlainTextResponse
+from fastapi.responses import PlainTextResponse, Response
 
 from fusion_server.api_models import Health
 from fusion_server.auth import require
@@ -33,7 +34,16 @@ def health(request: Request, registry: RegistryDep) -> Health:
                   version=_version())
 
 
-@router.get("/metrics", response_class=PlainTextResponse, summary="Prometheus text format",
-            dependencies=[Depends(require("read"))], responses=AUTH_ERRORS)
+_METRICS_RESPONSES: dict[int | str, dict[str, Any]] = {
+    200: {"description": "Prometheus text exposition format 0.0.4",
+          "content": {"text/plain": {"schema": {"type": "string"}}}},
+    **AUTH_ERRORS,
+}
+"""The answers of ``/metrics``: text on success, the JSON error body of the role check (a route-wide
+``response_class=PlainTextResponse`` would document the 401/403 bodies as text/plain as well)."""
+
+
+@router.get("/metrics", response_class=Response, summary="Prometheus text format",
+            dependencies=[Depends(require("read"))], responses=_METRICS_RESPONSES)
 def metrics(request: Request) -> PlainTextResponse:
     return PlainTextResponse(exposition(request.app.state.metrics), media_type=CONTENT_TYPE)
