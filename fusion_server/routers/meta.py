@@ -5,8 +5,8 @@ holds)."""
 from __future__ import annotations
 
 import time
-from typing import Any
 from importlib import metadata
+from typing import Any
 
 from fastapi import APIRouter, Depends, Request
 from fastapi.responses import PlainTextResponse, Response
