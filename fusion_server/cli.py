@@ -35,6 +35,8 @@ FLAGS: dict[str, Flag] = {
     "connect": Flag(metavar="ENDPOINT"),
     "http": Flag(metavar="HOST:PORT"),
     "db": Flag(metavar="FILE"),
+    "auth": Flag(metavar="FILE"),
+    "cors_origins": Flag(metavar="ORIGIN"),
     "log_level": Flag(metavar="LEVEL"),
 }
 """The flags' extras: the name ``--res`` kept from before the unit suffix, metavars (the rest is generated

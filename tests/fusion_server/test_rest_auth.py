@@ -367,3 +367,16 @@ def test_delete_mission_forgets_it_in_memory_and_in_the_store(tmp_path: Path, fe
     again = FusionService(settings)
     again.rebuild()
     assert sorted(again.registry.missions) == ["kept"]
+
+
+def test_a_bad_security_file_stops_the_server_with_exit_2(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    """The file is read when the app is built (before Zenoh or the store open); the message names the
+    entry, never the token."""
+    from fusion_server.cli import EXIT_USAGE, main
+
+    bad = tmp_path / "auth.toml"
+    bad.write_text('[rest.tokens]\n"s3cret-Tok3n" = "root"\n')
+    code = main(["--auth", str(bad), "--http", "127.0.0.1:0", "--listen", "tcp/127.0.0.1:0",
+                 "--db", str(tmp_path / "x.sqlite")])
+    assert code == EXIT_USAGE
+    assert "rest.tokens.<token>" in caplog.text and "s3cret-Tok3n" not in caplog.text

@@ -102,8 +102,3 @@ function form(message, done) {
   dialog.append(f);
   return dialog;
 }
-
-/** Forget the stored token (the next refused request asks again). */
-export function forgetToken() {
-  store("");
-}
