@@ -59,9 +59,9 @@ def auth_toml(public_read: bool = False) -> str:
 
 
 @pytest.fixture
-def make_client(tmp_path: Path, registry: Registry) -> Iterator[Callable[..., TestClient]]:
-    """``make_client(public_read=False, auth=True, **settings)``: a TestClient of an app over map m1 whose
-    settings name a real security file."""
+def make_client(tmp_path: Path, service: FusionService, registry: Registry) -> Iterator[Callable[..., TestClient]]:
+    """``make_client(public_read=False, auth=True, **settings)``: a TestClient of an app over map m1 of
+    conftest (the never-started service) whose own settings name a real security file."""
     clients: list[TestClient] = []
 
     def make(public_read: bool = False, auth: bool = True, **settings: Any) -> TestClient:
@@ -69,8 +69,6 @@ def make_client(tmp_path: Path, registry: Registry) -> Iterator[Callable[..., Te
         path.write_text(auth_toml(public_read))
         cfg = FusionSettings(db=tmp_path / "unused.sqlite", listen=["tcp/127.0.0.1:0"],
                              auth=path if auth else None, **settings)
-        service = FusionService(cfg)
-        service.registry = registry  # map m1 of conftest
         app = create_app(cfg, service, web_dir=tmp_path / "no-web")
         client = TestClient(app)
         client.__enter__()
