@@ -2,8 +2,10 @@
 memory or file-descriptor count grow once warmed up? (Not a test: run it by hand, figures go to
 docs/PERFORMANCE.md "Soak".)
 
-- The server is the real program (``python -m fusion_server.cli``) in its own process, run locked
-  (``--auth``, a temporary security file with a ``read`` token): the REST traffic crosses the role check.
+- The server is the real program (``python -m fusion_server.cli``) in its own process, run with
+  ``--auth`` (a temporary security file with a ``read`` token: the REST traffic crosses the role check)
+  unless ``--no-auth``. The scouts join its Zenoh router without credentials: once the Zenoh side
+  authenticates scouts, run with ``--no-auth`` (or give each scout its own session and password).
 - The scouts are one spawned process with one Zenoh client session, speaking the wire protocol as
   ``scout-agent`` does: each of the ``--agents`` scouts walks a circle inside its own 2 × 2 tiles
   (neighbouring scouts share a row of tiles, so tiles are merged from several agents), puts a
@@ -242,7 +244,7 @@ def plot(samples: list[tuple[float, float, int]], warmup_s: float, path: Path, t
 
 
 def run(agents: int, duration_s: float, warmup_s: float, sample_s: float, period_s: float,
-        plot_path: Path | None, samples_path: Path | None = None) -> dict[str, Any]:
+        plot_path: Path | None, samples_path: Path | None = None, locked: bool = True) -> dict[str, Any]:
     token = secrets.token_urlsafe(24)
     zport, hport = free_port(), free_port()
     with tempfile.TemporaryDirectory(prefix="scoutmap-soak-") as tmp:
@@ -251,8 +253,8 @@ def run(agents: int, duration_s: float, warmup_s: float, sample_s: float, period
         auth.chmod(0o600)
         server = subprocess.Popen(
             [sys.executable, "-m", "fusion_server.cli", "--listen", f"tcp/127.0.0.1:{zport}",
-             "--http", f"127.0.0.1:{hport}", "--db", str(Path(tmp) / "soak.sqlite"), "--auth", str(auth),
-             "--log-level", "WARNING"], cwd=REPO)
+             "--http", f"127.0.0.1:{hport}", "--db", str(Path(tmp) / "soak.sqlite"),
+             *(["--auth", str(auth)] if locked else []), "--log-level", "WARNING"], cwd=REPO)
         base = f"http://127.0.0.1:{hport}"
         stop_scouts = mp.get_context("spawn").Event()
         sent = mp.get_context("spawn").Value("q", 0)
@@ -310,7 +312,7 @@ def run(agents: int, duration_s: float, warmup_s: float, sample_s: float, period
                 server.kill()
     g = growth(samples, warmup_s)
     result: dict[str, Any] = {
-        "bench": "soak", "agents": agents, "duration_s": duration_s, "warmup_s": warmup_s,
+        "bench": "soak", "locked": locked, "agents": agents, "duration_s": duration_s, "warmup_s": warmup_s,
         "sample_s": sample_s, "samples": len(samples), **{k: round(v, 4) for k, v in g.items()},
         "growth_budget": GROWTH_BUDGET,
         "within_budget": g["rss_growth"] <= GROWTH_BUDGET and g["fds_growth"] <= GROWTH_BUDGET,
@@ -336,10 +338,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--period-s", type=float, default=0.5, help="each scout's delta and status period")
     p.add_argument("--plot", type=Path, default=REPO / "docs" / "img" / "soak.png")
     p.add_argument("--no-plot", action="store_true")
+    p.add_argument("--no-auth", action="store_true", help="run the server without --auth (every route open)")
     p.add_argument("--samples", type=Path, default=None, help="also write the samples [[t_s, rss_mib, fds], ...] here")
     args = p.parse_args(argv)
     result = run(args.agents, args.duration_s, args.warmup_s, args.sample_s, args.period_s,
-                 None if args.no_plot else args.plot, args.samples)
+                 None if args.no_plot else args.plot, args.samples, locked=not args.no_auth)
     print(json.dumps(result, indent=2))
     return 0 if result["within_budget"] else 1
 

@@ -83,7 +83,8 @@ parameters = {{ "path.m" = "scratch" }}
 def live_server(tmp_path: Path, service: FusionService, registry: Registry, band: None
                 ) -> Iterator[tuple[str, StatusCounter]]:
     auth = tmp_path / "auth.toml"
-    auth.write_text(f'[rest]\npublic_read = false\n[rest.tokens]\n"{ADMIN}" = "admin"\n')
+    auth.write_text('[zenoh.users]\nscout-1 = "zenoh-pw-1"\n\n'  # a locked router needs a user
+                    f'[rest]\npublic_read = false\n[rest.tokens]\n"{ADMIN}" = "admin"\n')
     with registry.lock:
         registry.create_mission("scratch", 0.5)
     settings = FusionSettings(db=tmp_path / "unused.sqlite", listen=["tcp/127.0.0.1:0"], auth=auth)

@@ -27,6 +27,8 @@ from fusion_server.settings import FusionSettings
 pytestmark = pytest.mark.browser
 READ_TOKEN = "dashboard-read-Tok3n"
 ADMIN_TOKEN = "dashboard-admin-Tok3n"
+ZENOH_USERS = '[zenoh.users]\nscout-1 = "zenoh-pw-1"\n\n'
+"""A locked server's embedded router needs at least one Zenoh user (no scout joins in this test)."""
 
 
 def feed(registry: Registry, deltas: list[Any]) -> None:
@@ -46,7 +48,8 @@ def feed(registry: Registry, deltas: list[Any]) -> None:
 def locked(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Server, Registry]]:
     folder = tmp_path_factory.mktemp("locked")
     (folder / "auth.toml").write_text(
-        f'[rest]\npublic_read = false\n[rest.tokens]\n"{READ_TOKEN}" = "read"\n"{ADMIN_TOKEN}" = "admin"\n')
+        f'{ZENOH_USERS}[rest]\npublic_read = false\n[rest.tokens]\n'
+        f'"{READ_TOKEN}" = "read"\n"{ADMIN_TOKEN}" = "admin"\n')
     hport = free_port()
     settings = FusionSettings(db=folder / "web.sqlite", listen=[f"tcp/127.0.0.1:{free_port()}"],
                               http=f"127.0.0.1:{hport}", auth=folder / "auth.toml")
@@ -165,7 +168,8 @@ def test_the_dashboard_asks_for_a_token_and_keeps_it_for_the_tab(
 
 def test_no_prompt_when_the_server_reads_publicly(browser: Any, tmp_path: Path) -> None:
     """``public_read``: the map loads with no token and no prompt (the server never answers 401)."""
-    (tmp_path / "auth.toml").write_text(f'[rest]\npublic_read = true\n[rest.tokens]\n"{ADMIN_TOKEN}" = "admin"\n')
+    (tmp_path / "auth.toml").write_text(
+        f'{ZENOH_USERS}[rest]\npublic_read = true\n[rest.tokens]\n"{ADMIN_TOKEN}" = "admin"\n')
     hport = free_port()
     settings = FusionSettings(db=tmp_path / "web.sqlite", listen=[f"tcp/127.0.0.1:{free_port()}"],
                               http=f"127.0.0.1:{hport}", auth=tmp_path / "auth.toml")
