@@ -280,4 +280,3 @@ class MissionDeleted(BaseModel):
     mission: str
     tiles: int = Field(description="fused tiles the mission had")
     agents: int = Field(description="agents the mission had")
-    stored_contributions: int = Field(description="contributions removed from the store")

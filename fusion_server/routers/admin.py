@@ -33,5 +33,5 @@ def dead_letters(
                summary="forget a mission: its fused map, agents and stored contributions")
 def delete_mission(mm: MissionDep, request: Request) -> MissionDeleted:
     request.app.state.prior_cache.pop(mm.mission, None)
-    tiles, agents, stored = request.app.state.service.delete_mission(mm.mission)
-    return MissionDeleted(mission=mm.mission, tiles=tiles, agents=agents, stored_contributions=stored)
+    tiles, agents = request.app.state.service.delete_mission(mm.mission)
+    return MissionDeleted(mission=mm.mission, tiles=tiles, agents=agents)

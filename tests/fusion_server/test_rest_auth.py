@@ -357,7 +357,7 @@ def test_delete_mission_forgets_it_in_memory_and_in_the_store(tmp_path: Path, fe
         with TestClient(create_app(settings, service, web_dir=tmp_path / "no-web")) as client:
             r = client.delete("/api/v1/missions/gone")
             assert r.status_code == 200, r.text
-            assert r.json() == {"mission": "gone", "tiles": 2, "agents": 1, "stored_contributions": 2}
+            assert r.json() == {"mission": "gone", "tiles": 2, "agents": 1}
             assert client.get("/api/v1/missions/gone").status_code == 404
             assert client.delete("/api/v1/missions/gone").status_code == 404
             assert [m["mission"] for m in client.get("/api/v1/missions").json()["missions"]] == ["kept"]
@@ -367,7 +367,8 @@ def test_delete_mission_forgets_it_in_memory_and_in_the_store(tmp_path: Path, fe
     assert sorted(again.registry.missions) == ["kept"]
 
 
-def test_a_bad_security_file_stops_the_server_with_exit_2(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+def test_a_bad_security_file_stops_the_server_with_exit_2(tmp_path: Path, caplog: pytest.LogCaptureFixture,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
     """The file is read when the app is built (before Zenoh or the store open); the message names the
     entry, never the token."""
     from fusion_server.cli import EXIT_USAGE, main
@@ -377,4 +378,5 @@ def test_a_bad_security_file_stops_the_server_with_exit_2(tmp_path: Path, caplog
     code = main(["--auth", str(bad), "--http", "127.0.0.1:0", "--listen", "tcp/127.0.0.1:0",
                  "--db", str(tmp_path / "x.sqlite")])
     assert code == EXIT_USAGE
-    assert "rest.tokens.<token>" in caplog.text and "s3cret-Tok3n" not in caplog.text
+    said = caplog.text + capsys.readouterr().err
+    assert "rest.tokens.<token>" in said and "s3cret-Tok3n" not in said
