@@ -327,6 +327,25 @@ class FusionService:
             for key in [k for k in self._committed if k[0] == mission]:
                 del self._committed[key]
 
+    # ---- deleting a mission (DELETE /api/v1/missions/{m}) -------------------------------------
+
+    def delete_mission(self, mission: str) -> tuple[int, int]:
+        """Forget ``mission`` in memory, then in the store (when running): ``(tiles, agents)`` it had.
+
+        Under the registry lock the map leaves the registry and the mission's pending agent rows are
+        dropped, so no later group commit writes it; a commit already collected before that is waited
+        for (:meth:`StoreWriter.flush`) before :meth:`delete_mission_rows` deletes its rows."""
+        with self.registry.lock:
+            mm = self.registry.remove_mission(mission)
+            self.ingest.pending_agents = {k: v for k, v in self.ingest.pending_agents.items() if k[0] != mission}
+        tiles, agents = (len(mm.tiles()), len(mm.agents)) if mm is not None else (0, 0)
+        if self._writer is not None:
+            self._writer.flush(self.settings.stop_timeout_s)
+        if self.store is not None:
+            self.delete_mission_rows(mission)
+        log.info("mission %s deleted: %d tiles, %d agents", mission, tiles, agents)
+        return tiles, agents
+
     # ---- helpers for tests, the CLI and /metrics ----------------------------------------------
 
     def flush(self, timeout_s: float = 5.0) -> bool:

@@ -15,11 +15,13 @@ from fastapi import APIRouter, Depends, Path, Query, Request
 from pydantic import BaseModel, ConfigDict, Field
 
 from fusion_server.api_models import XY, Finite
+from fusion_server.auth import require
 from fusion_server.exploration.service import Exploration
-from fusion_server.routers import ERRORS, MissionDep
+from fusion_server.routers import AUTH_ERRORS, ERRORS, MissionDep
 from schemas.limits import ID_PATTERN
 
-router = APIRouter(prefix="/api/v1/missions/{m}", tags=["exploration"])
+router = APIRouter(prefix="/api/v1/missions/{m}", tags=["exploration"], dependencies=[Depends(require("read"))],
+                   responses=AUTH_ERRORS)
 AgentId = Annotated[str, Path(description="agent id", pattern=ID_PATTERN)]
 
 
@@ -95,7 +97,7 @@ def list_tasks(mm: MissionDep, exploration: ExplorationDep) -> TaskList:
     return _tasks(exploration, mm.mission)
 
 
-@router.put("/tasks/{agent}", response_model=TaskView, responses=ERRORS,
+@router.put("/tasks/{agent}", response_model=TaskView, responses=ERRORS, dependencies=[Depends(require("write"))],
             summary="send a scout to a point (an operator override), or clear the override")
 def put_task(mm: MissionDep, agent: AgentId, body: TaskOverride, exploration: ExplorationDep) -> TaskView:
     """The override wins over the planner until the scout reaches it or it is cleared. A target outside
