@@ -41,12 +41,13 @@ from fusion_server.service import FusionService
 from fusion_server.settings import FusionSettings
 from schemas import codec, keys
 from schemas.cellstats import CellStats
-from schemas.limits import STATS_LAYERS
+from schemas.limits import SCHEMA_VERSION, STATS_LAYERS
 from schemas.messages import SlipLayer, StatsLayer, TileDelta
 from schemas.zenoh_config import zenoh_config_json
 
 MISSION = "bench"
 CELLS = 64
+READY_TIMEOUT_S = 600
 
 
 def free_endpoint() -> str:
@@ -80,9 +81,22 @@ def make_payloads(n: int, agents: int, tiles: int, seed: int = 0) -> list[tuple[
     return out
 
 
+def cached_payloads(n: int, agents: int, tiles: int) -> list[tuple[str, bytes]]:
+    """:func:`make_payloads`, kept in the temporary folder between the phases and processes of a run
+    (encoding 30 k deltas through the models takes tens of seconds on a loaded machine)."""
+    path = Path(tempfile.gettempdir()) / f"scoutmap-bench-ingest-v{SCHEMA_VERSION}-{n}-{agents}-{tiles}.msgpack"
+    if path.exists():
+        return [(k, p) for k, p in msgpack.unpackb(path.read_bytes(), raw=False)]
+    payloads = make_payloads(n, agents, tiles)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    tmp.write_bytes(msgpack.packb(payloads, use_bin_type=True))
+    tmp.replace(path)
+    return payloads
+
+
 def publisher_main(endpoint: str, n: int, agents: int, tiles: int, ready: Any, go: Any, done: Any) -> None:
     """The separate publishing process: connect, wait until every key matches, then publish it all."""
-    payloads = make_payloads(n, agents, tiles)
+    payloads = cached_payloads(n, agents, tiles)
     conf = zenoh.Config.from_json5(zenoh_config_json("client", connect=[endpoint]))
     with zenoh.open(conf) as session:
         pubs = {key: session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
@@ -140,7 +154,7 @@ def bench_fusion(n: int, agents: int, tiles: int, db: Path) -> dict[str, Any]:
     with FusionService(settings) as service:
         counters = service.registry.counters
         proc, ready, go, _done = run_publisher(endpoint, n, agents, tiles)
-        if not ready.wait(120):
+        if not ready.wait(READY_TIMEOUT_S):
             raise RuntimeError("publisher never became ready")
         ours = {t.native_id: t.name for t in threading.enumerate() if t.native_id is not None}
         ingest_ident = service.ingest.thread_id
@@ -192,7 +206,7 @@ def bench_ingest_only(n: int, agents: int, tiles: int, batch: int = 2048) -> dic
     from fusion_server.ingest import Ingest
     from fusion_server.registry import Registry
 
-    payloads = make_payloads(n, agents, tiles)
+    payloads = cached_payloads(n, agents, tiles)
     settings = FusionSettings()
     ingest = Ingest(Registry(settings.res_m, settings.gia_support), settings)
     items = [("delta", key, payload) for key, payload in payloads]
@@ -225,7 +239,7 @@ def bench_bare(n: int, agents: int, tiles: int) -> dict[str, Any]:
     with zenoh.open(conf) as session:
         sub = session.declare_subscriber(keys.all_deltas(), on_sample)
         proc, ready, go, done = run_publisher(endpoint, n, agents, tiles)
-        if not ready.wait(120):
+        if not ready.wait(READY_TIMEOUT_S):
             raise RuntimeError("publisher never became ready")
         cpu0 = time.process_time()
         t0 = time.perf_counter()
@@ -245,6 +259,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--agents", type=int, default=4)
     p.add_argument("--tiles", type=int, default=16, help="tiles per agent")
     args = p.parse_args(argv)
+    cached_payloads(args.deltas, args.agents, args.tiles)
+    cached_payloads(min(args.deltas, 20000), args.agents, args.tiles)
     with tempfile.TemporaryDirectory() as tmp:
         fusion = bench_fusion(args.deltas, args.agents, args.tiles, Path(tmp) / "bench.sqlite")
     bare = bench_bare(args.deltas, args.agents, args.tiles)

@@ -16,22 +16,23 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import msgpack
 import numpy as np
 
 from schemas import limits
 from schemas.errors import WireError
 from schemas.limits import GiaSupport
 from schemas.messages import TileDelta, TileState
+from schemas.wire.canonical import LAYERS_STRUCT, TILE_BODY
 from schemas.wire.layer_batch import (
     LayerBatch,
     LayerFields,
     LayerShape,
     assemble_layers,
+    assemble_struct_layers,
     group_by_shape,
     layer_shape,
-    scan_layers,
     segment_offsets,
+    struct_scan,
 )
 from schemas.wire.layers import layer_bins
 from schemas.wire.message import decode_as
@@ -51,8 +52,8 @@ __all__ = ["DecodeArena", "LayerBatch", "TileBatch", "decode_tile_batch"]
 
 _ROW_FIELDS = ("v", "kind", "mission", "agent", "epoch", "tile", "res", "T", "seq", "t", "gia_support",
                "layers")
-_ROW = operator.itemgetter(*_ROW_FIELDS)
-_ROW_TYPES = (int, str, str, str, int, tuple, float, int, int, float, str, dict)
+_ROW = operator.attrgetter(*_ROW_FIELDS)
+_ROW_TYPES = (int, str, str, str, int, tuple, float, int, int, float, str, LAYERS_STRUCT)
 _V, _KIND, _MISSION, _AGENT, _EPOCH, _TILE, _RES, _T, _SEQ, _TIME, _GIA, _LAYERS = range(len(_ROW_FIELDS))
 _HEADER_CACHE: dict[tuple[Any, ...], bool] = {}
 """The model's verdicts on ``(cls, mission, agent, epoch, tile, res, T, gia_support)`` of exact types:
@@ -255,43 +256,31 @@ def _concat(parts: list[TileBatch], step: int, arena: DecodeArena | None = None)
 
 
 def _decode_chunk(payloads: Sequence[Any], cls: TileCls) -> TileBatch:
-    rows: list[tuple[Any, ...]] = []
+    structs: list[Any] = []
     where: list[int] = []
-    scans: list[Scan] = []
     doubt: list[int] = []
-    unpackb = msgpack.unpackb
+    decode = TILE_BODY.decode
     for i, payload in enumerate(payloads):
         if type(payload) is not bytes or len(payload) > limits.MAX_TILE_BYTES:
             doubt.append(i)
             continue
         try:
-            body = unpackb(payload, raw=False, strict_map_key=True, use_list=False)
-        except Exception:
+            structs.append(decode(payload))
+        except Exception:  # not the canonical form (or not msgpack at all): for the codec to judge
             doubt.append(i)
             continue
-        if type(body) is not dict or len(body) != len(_ROW_FIELDS):
-            doubt.append(i)
-            continue
-        try:
-            row = _ROW(body)
-        except KeyError:
-            doubt.append(i)
-            continue
-        scanned = scan_layers(row[_LAYERS])
-        if scanned is None:
-            doubt.append(i)
-            continue
-        rows.append(row)
         where.append(i)
-        scans.append(scanned)
+    rows: list[tuple[Any, ...]] = list(map(_ROW, structs))
     keep = list(range(len(rows)))
     columns = list(zip(*rows, strict=True))
     bad = _header_doubts(rows, cls, columns) if rows else set()
+    layer_col = list(columns[_LAYERS]) if rows else []
     while True:
         if bad:
             doubt += [where[r] for r in bad]
             keep = [r for r in keep if r not in bad]
-        layers, bad_kept = assemble_layers(group_by_shape([scans[r] for r in keep]))
+        layers, bad_kept = assemble_struct_layers([layer_col[r] for r in keep] if len(keep) < len(rows)
+                                                  else layer_col)
         if not bad_kept:
             break
         bad = {keep[j] for j in bad_kept}
@@ -306,7 +295,7 @@ def _decode_chunk(payloads: Sequence[Any], cls: TileCls) -> TileBatch:
         cols: list[Any] = [list(col) for col in columns] or [[] for _ in _ROW_FIELDS]
         return TileBatch(where, cols[_MISSION], cols[_AGENT], cols[_EPOCH], cols[_TILE], cols[_SEQ], cols[_TIME],
                          cols[_RES], cols[_GIA], layers, errors, [])
-    entries = [(where[r], rows[r], scans[r]) for r in keep]
+    entries = [(where[r], rows[r], struct_scan(layer_col[r])) for r in keep]
     if accepted:  # in payload order; the codec vouches for these, the checks only pass again
         entries = sorted(entries + accepted, key=operator.itemgetter(0))
         layers, bad_kept = assemble_layers(group_by_shape([e[2] for e in entries]))

@@ -20,13 +20,13 @@ import numpy as np
 
 from schemas import limits
 from schemas.messages import SlipLayer, StatsLayer
+from schemas.wire.canonical import LAYER_FIELDS, UNSET
 
-__all__ = ["LayerBatch", "LayerFields", "LayerGroups", "LayerShape", "assemble_layers", "group_by_shape",
-           "layer_shape", "scan_layers", "segment_offsets"]
+__all__ = ["LayerBatch", "LayerFields", "LayerGroups", "LayerShape", "assemble_layers", "assemble_struct_layers",
+           "group_by_shape", "layer_shape", "scan_layers", "segment_offsets", "struct_scan"]
 
 _U2, _U4, _F8, _F4 = (np.dtype(d) for d in ("<u2", "<u4", "<f8", "<f4"))
-_LAYER_FIELDS = {name: tuple((SlipLayer if name == limits.SLIP_LAYER else StatsLayer).DTYPES)
-                 for name in limits.LAYERS}
+_LAYER_FIELDS = LAYER_FIELDS
 _WIDTHS = {name: np.array([np.dtype(d).itemsize for d in
                            (SlipLayer if name == limits.SLIP_LAYER else StatsLayer).DTYPES.values()], np.int64)
            for name in limits.LAYERS}
@@ -218,6 +218,54 @@ def assemble_layers(groups: LayerGroups) -> tuple[dict[str, LayerBatch], set[int
         else:
             bad.update(rows[j] for j in _bad_segments(k, offsets, checks))
     return out, bad
+
+
+def assemble_struct_layers(layers: Sequence[Any]) -> tuple[dict[str, LayerBatch], set[int]]:
+    """:func:`assemble_layers` for rows decoded by :data:`schemas.wire.canonical.TILE_BODY`
+    (``layers[r]`` is row r's layers Struct; every field is bytes by construction): per layer, its
+    rows in order, one ``len`` pass and one join per field. The same checks, the same verdicts."""
+    out: dict[str, LayerBatch] = {}
+    bad: set[int] = set()
+    everyone = range(len(layers))
+    for name, getters in _STRUCT_GETTERS.items():
+        col = list(map(getters[0], layers))
+        present = list(map(operator.is_not, col, itertools.repeat(UNSET)))
+        if not any(present):
+            continue
+        if all(present):
+            rows: list[int] = list(everyone)
+        else:
+            rows = list(itertools.compress(everyone, present))
+            col = list(itertools.compress(col, present))
+        columns = [list(map(getter, col)) for getter in getters[1:]]
+        size = len(rows)
+        lens = np.stack([np.fromiter(map(len, c), np.int64, size) for c in columns])
+        cells = lens[0] >> 1
+        ok = (lens == cells * _WIDTHS[name][:, None]).all(axis=0)  # k_bytes == 2 * cells too
+        ok &= (cells >= 1) & (cells <= limits.MAX_CELLS_PER_LAYER)
+        if not ok.all():
+            bad.update(rows[j] for j in np.flatnonzero(~ok).tolist())
+            continue
+        arrays, checks = _columns(columns, name == limits.SLIP_LAYER)
+        offsets = segment_offsets(cells)
+        k = arrays.pop("k")
+        if _cells_ok(k, offsets, checks):
+            out[name] = LayerBatch(np.asarray(rows, np.int64), offsets, k, arrays)
+        else:
+            bad.update(rows[j] for j in _bad_segments(k, offsets, checks))
+    return out, bad
+
+
+def struct_scan(layers: Any) -> tuple[LayerShape, tuple[LayerFields, ...]]:
+    """A layers Struct in :func:`scan_layers`' form (names in ``limits.LAYERS`` order)."""
+    present = [(name, getters) for name, getters in _STRUCT_GETTERS.items() if getters[0](layers) is not UNSET]
+    shape = layer_shape(tuple(name for name, _ in present))
+    return shape, tuple(tuple(getter(getters[0](layers)) for getter in getters[1:]) for _, getters in present)
+
+
+_STRUCT_GETTERS = {name: (operator.attrgetter(name), *map(operator.attrgetter, fields))
+                   for name, fields in LAYER_FIELDS.items()}
+"""Per layer: the layers Struct's attribute, then each of the layer's fields."""
 
 
 def layer_shape(names: tuple[str, ...]) -> LayerShape:
