@@ -20,8 +20,6 @@ import argparse
 import json
 import multiprocessing as mp
 import os
-import socket
-import subprocess
 import sys
 import tempfile
 import threading
@@ -31,6 +29,7 @@ from typing import Any
 
 import httpx
 import numpy as np
+from benchkit import rss_bytes, start_server, stop_server
 
 from fusion_server.fused_map import ContributionSnapshot
 from fusion_server.store import MissionRow, PendingWrites, Store
@@ -44,12 +43,6 @@ RES_M = 0.25
 AGENTS = ("scout-0", "scout-1")
 RASTER_CELLS = 400
 CLIENTS = 8
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def full_tile(rng: np.random.Generator) -> TileData:
@@ -77,45 +70,6 @@ def build_store(db: Path, side: int, seed: int = 0) -> int:
                     rows.append((MISSION, snap, RES_M, "stride"))
             store.write(PendingWrites([], rows, [], []))  # type: ignore[arg-type]
     return side * side * CELLS_PER_TILE
-
-
-def rss_bytes(pid: int) -> int:
-    with open(f"/proc/{pid}/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) * 1024
-    return 0
-
-
-def start_server(db: str, tmp: Path) -> tuple[subprocess.Popen[bytes], str]:
-    """A ``fusion-server`` process on free ports; returns it and its base URL once it answers."""
-    port = free_port()
-    cmd = [sys.executable, "-m", "fusion_server.cli", "--db", db, "--http", f"127.0.0.1:{port}",
-           "--listen", f"tcp/127.0.0.1:{free_port()}", "--log-level", "warning"]
-    with open(tmp / f"server-{port}.log", "wb") as log:  # the child keeps its own copy of the descriptor
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=log)
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 600
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"fusion-server exited with {proc.returncode}: see {tmp}/server-{port}.log")
-        try:
-            if httpx.get(f"{base}/api/v1/health", timeout=2.0).status_code == 200:
-                return proc, base
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    proc.kill()
-    raise RuntimeError("fusion-server did not answer")
-
-
-def stop_server(proc: subprocess.Popen[bytes]) -> None:
-    proc.terminate()
-    try:
-        proc.wait(30)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(10)
 
 
 def request_of(kind: str, rng: np.random.Generator, extent_m: float) -> tuple[str, str, Any]:
@@ -208,7 +162,7 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
         os.chmod(tmp, 0o755)
-        proc, _base = start_server(str(tmp / "empty.sqlite"), tmp)
+        proc, _base, _ = start_server(str(tmp / "empty.sqlite"), tmp)
         result["server_rss_empty_mb"] = round(rss_bytes(proc.pid) / 2**20, 1)
         stop_server(proc)
         db = args.db
@@ -218,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
             build_store(Path(db), args.side)
         result["build_store_s"] = round(time.perf_counter() - t0, 1)
         t0 = time.perf_counter()
-        proc, base = start_server(db, tmp)
+        proc, base, _ = start_server(db, tmp)
         result["server_start_s"] = round(time.perf_counter() - t0, 1)
         try:
             loaded = rss_bytes(proc.pid)
