@@ -1,0 +1,175 @@
+"""500 agents on one server: the fused map equals the offline merge of their grids, and how long the
+server takes to settle.
+
+A FusionService (the router, its store, in this process) and ``--agents`` AgentNodes, each with its
+own Zenoh client session, spread over ``--procs`` spawned processes. Every agent maps its own random
+patch of a shared field (neighbouring patches overlap, so tiles have many contributors): ``--rounds``
+rounds of observations, each followed by a publish of its dirty tiles (and a status), ``--period-s``
+apart, optionally losing ``--fault-drop`` of its deltas on purpose (the digests and resyncs heal it).
+When every agent has published its last round, the processes send their grids here; the server is
+then polled until its fused map equals their offline merge (n, footholds and events exactly, mean
+and m2 to 1e-9 relative): ``settle_s`` is that moment after the last publish. Then each agent shuts
+down gracefully (its flush must find nothing missing).
+
+Prints one JSON object: agents, tiles, contributions, deltas, settle_s, the server's counters, the
+time to connect every agent and to publish, and whether the map matched.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from benchkit import free_port
+
+MISSION = "fleet"
+FIELD_M = 120.0
+PATCH_M = 12.0
+
+
+def feed(grid: Any, rng: np.random.Generator, center: np.ndarray, t: float, n: int) -> None:
+    """Random observations in the agent's patch, every layer."""
+    from schemas.limits import STATS_LAYERS
+
+    x = center[0] + rng.uniform(-PATCH_M / 2, PATCH_M / 2, n)
+    y = center[1] + rng.uniform(-PATCH_M / 2, PATCH_M / 2, n)
+    for layer in STATS_LAYERS:
+        grid.add_stats(layer, x, y, rng.normal(0.3, 0.1, n), t)
+    grid.add_slip(x, y, rng.integers(0, 3, n), rng.integers(0, 2, n), t)
+
+
+def worker_main(endpoint: str, names: list[str], rounds: int, period_s: float, obs: int, drop: float,
+                seed: int, out: Any, stop: Any) -> None:
+    """One process's agents: connect all, publish every round, send the grids, wait, shut down."""
+    from agent.grid import LocalGrid
+    from agent.node import AgentNode
+    from agent.settings import AgentSettings
+
+    rng = np.random.default_rng(seed)
+    t0 = time.monotonic()
+    nodes, grids, centers = [], [], []
+    for i, name in enumerate(names):
+        grid = LocalGrid(MISSION, name, epoch=1)
+        settings = AgentSettings(mission=MISSION, agent=name, connect=[endpoint], status_period_s=1.0,
+                                 flush_timeout_s=60.0, fault_drop=drop, fault_seed=seed * 1000 + i)
+        node = AgentNode(settings, grid)
+        node.open()
+        nodes.append(node)
+        grids.append(grid)
+        centers.append(rng.uniform(PATCH_M / 2, FIELD_M - PATCH_M / 2, 2))
+    connected_s = time.monotonic() - t0
+    t1 = time.monotonic()
+    for r in range(rounds):
+        start = time.monotonic()
+        for node, grid, center in zip(nodes, grids, centers, strict=True):
+            with node.lock:
+                feed(grid, rng, center, float(r), obs)
+            node.publish_deltas()
+            node.publish_status()
+        time.sleep(max(0.0, period_s - (time.monotonic() - start)))
+    last_publish = time.monotonic()
+    tiles = {grid.agent: {tile: grid.tile_data(*tile) for tile in grid.tiles()} for grid in grids}
+    deltas = sum(node.counters["deltas_published"] for node in nodes)
+    out.put({"names": names, "tiles": tiles, "connected_s": connected_s, "publish_s": last_publish - t1,
+             "last_publish": last_publish, "deltas": deltas})
+    stop.wait(600)
+    missing = 0
+    for node in nodes:
+        missing += len(node.shutdown())
+        node.close()
+    out.put({"missing": missing})
+
+
+def fused_equals(service: Any, want: dict[tuple[int, int], Any]) -> bool:
+    """Whether the server's fused map is the offline merge (the invariant of docs/design.md)."""
+    with service.registry.lock:
+        mm = service.registry.mission(MISSION)
+        if mm is None or mm.tiles() != sorted(want):
+            return False
+        got = {tile: mm.fused_tile(*tile) for tile in want}
+    for tile, w in want.items():
+        g = got[tile]
+        if g is None or not (np.array_equal(g.footholds, w.footholds) and np.array_equal(g.events, w.events)):
+            return False
+        for name, ws in w.stats.items():
+            gs = g.stats[name]
+            if not np.array_equal(gs.n, ws.n):
+                return False
+            known = ws.n > 0
+            if not (np.allclose(gs.mean[known], ws.mean[known], rtol=1e-9, atol=1e-12)
+                    and np.allclose(gs.m2[known], ws.m2[known], rtol=1e-9, atol=1e-12)):
+                return False
+    return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--agents", type=int, default=500)
+    p.add_argument("--procs", type=int, default=10)
+    p.add_argument("--rounds", type=int, default=5)
+    p.add_argument("--period-s", type=float, default=1.0)
+    p.add_argument("--obs", type=int, default=40, help="observations per agent per round")
+    p.add_argument("--fault-drop", type=float, default=0.0)
+    p.add_argument("--settle-timeout-s", type=float, default=300.0)
+    args = p.parse_args(argv)
+    from tqdm import tqdm
+
+    from fusion_server.fused_map import merged_tiles
+    from fusion_server.service import FusionService
+    from fusion_server.settings import FusionSettings
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    names = [f"scout-{i:03d}" for i in range(args.agents)]
+    groups = [names[i::args.procs] for i in range(args.procs)]
+    result: dict[str, Any] = {"agents": args.agents, "procs": args.procs, "rounds": args.rounds,
+                              "period_s": args.period_s, "fault_drop": args.fault_drop}
+    with tempfile.TemporaryDirectory() as tmp:
+        settings = FusionSettings(listen=[endpoint], db=Path(tmp) / "fleet.sqlite")
+        with FusionService(settings) as service:
+            ctx = mp.get_context("spawn")
+            out, stop = ctx.Queue(), ctx.Event()
+            procs = [ctx.Process(target=worker_main, args=(endpoint, group, args.rounds, args.period_s, args.obs,
+                                                           args.fault_drop, seed + 1, out, stop), daemon=True)
+                     for seed, group in enumerate(groups)]
+            for proc in procs:
+                proc.start()
+            reports = [out.get(timeout=1800) for _ in tqdm(procs, desc="agents published", file=sys.stderr)]
+            want = merged_tiles(r["tiles"][a] for r in reports for a in r["names"])
+            last_publish = max(r["last_publish"] for r in reports)
+            deadline = time.monotonic() + args.settle_timeout_s
+            matched = fused_equals(service, want)
+            while not matched and time.monotonic() < deadline:
+                time.sleep(0.2)
+                matched = fused_equals(service, want)
+            settle_s = time.monotonic() - last_publish
+            stop.set()
+            missing = sum(out.get(timeout=900)["missing"] for _ in procs)
+            for proc in procs:
+                proc.join(60)
+            counters = dict(service.registry.counters)
+            mm = service.registry.mission(MISSION)
+            result.update({
+                "matched_offline_merge": matched, "settle_s": round(settle_s, 2),
+                "tiles": len(want), "contributions": mm.contribution_count() if mm else 0,
+                "deltas_published": sum(r["deltas"] for r in reports),
+                "connect_s_max": round(max(r["connected_s"] for r in reports), 1),
+                "publish_s_max": round(max(r["publish_s"] for r in reports), 1),
+                "missing_after_flush": missing,
+                "server_counters": {k: v for k, v in counters.items()
+                                    if k.startswith(("deltas_", "resync_", "status_", "queue_dropped"))},
+                "load_average_1min": os.getloadavg()[0],
+            })
+    print(json.dumps(result, indent=2))
+    return 0 if matched and not missing else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
