@@ -48,7 +48,17 @@ def feed(grid: Any, rng: np.random.Generator, center: np.ndarray, t: float, n: i
 
 def worker_main(endpoint: str, names: list[str], rounds: int, period_s: float, obs: int, drop: float,
                 seed: int, out: Any, stop: Any) -> None:
-    """One process's agents: connect all, publish every round, send the grids, wait, shut down."""
+    """One process's agents (an error is reported, not raised, so the bench never waits in vain)."""
+    try:
+        run_worker(endpoint, names, rounds, period_s, obs, drop, seed, out, stop)
+    except Exception as err:
+        out.put({"error": f"{type(err).__name__}: {err}"})
+        raise
+
+
+def run_worker(endpoint: str, names: list[str], rounds: int, period_s: float, obs: int, drop: float,
+               seed: int, out: Any, stop: Any) -> None:
+    """Connect every agent, publish every round, send the grids, wait for ``stop``, shut down."""
     from agent.grid import LocalGrid
     from agent.node import AgentNode
     from agent.settings import AgentSettings
@@ -61,7 +71,14 @@ def worker_main(endpoint: str, names: list[str], rounds: int, period_s: float, o
         settings = AgentSettings(mission=MISSION, agent=name, connect=[endpoint], status_period_s=1.0,
                                  flush_timeout_s=60.0, fault_drop=drop, fault_seed=seed * 1000 + i)
         node = AgentNode(settings, grid)
-        node.open()
+        for attempt in range(20):  # hundreds of sessions opening at once: the router may refuse some
+            try:
+                node.open()
+                break
+            except Exception:
+                if attempt == 19:
+                    raise
+                time.sleep(0.5 + rng.random())
         nodes.append(node)
         grids.append(grid)
         centers.append(rng.uniform(PATCH_M / 2, FIELD_M - PATCH_M / 2, 2))
@@ -86,6 +103,14 @@ def worker_main(endpoint: str, names: list[str], rounds: int, period_s: float, o
         missing += len(node.shutdown())
         node.close()
     out.put({"missing": missing})
+
+
+def collect(out: Any, timeout_s: float = 1800.0) -> dict[str, Any]:
+    """The next report of a worker; RuntimeError for a worker's error."""
+    report: dict[str, Any] = out.get(timeout=timeout_s)
+    if "error" in report:
+        raise RuntimeError(f"an agent process failed: {report['error']}")
+    return report
 
 
 def fused_equals(service: Any, want: dict[tuple[int, int], Any]) -> bool:
@@ -141,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
                      for seed, group in enumerate(groups)]
             for proc in procs:
                 proc.start()
-            reports = [out.get(timeout=1800) for _ in tqdm(procs, desc="agents published", file=sys.stderr)]
+            reports = [collect(out) for _ in tqdm(procs, desc="agents published", file=sys.stderr)]
             want = merged_tiles(r["tiles"][a] for r in reports for a in r["names"])
             last_publish = max(r["last_publish"] for r in reports)
             deadline = time.monotonic() + args.settle_timeout_s
@@ -151,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
                 matched = fused_equals(service, want)
             settle_s = time.monotonic() - last_publish
             stop.set()
-            missing = sum(out.get(timeout=900)["missing"] for _ in procs)
+            missing = sum(collect(out)["missing"] for _ in procs)
             for proc in procs:
                 proc.join(60)
             counters = dict(service.registry.counters)
