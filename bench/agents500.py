@@ -33,6 +33,7 @@ from benchkit import free_port
 MISSION = "fleet"
 FIELD_M = 120.0
 PATCH_M = 12.0
+CONNECT_TIMEOUT_S = 900.0
 
 
 def feed(grid: Any, rng: np.random.Generator, center: np.ndarray, t: float, n: int) -> None:
@@ -64,6 +65,7 @@ def run_worker(endpoint: str, names: list[str], rounds: int, period_s: float, ob
     from agent.settings import AgentSettings
 
     rng = np.random.default_rng(seed)
+    time.sleep(2.0 * (seed - 1))  # the processes connect one after the other
     t0 = time.monotonic()
     nodes, grids, centers = [], [], []
     for i, name in enumerate(names):
@@ -71,12 +73,12 @@ def run_worker(endpoint: str, names: list[str], rounds: int, period_s: float, ob
         settings = AgentSettings(mission=MISSION, agent=name, connect=[endpoint], status_period_s=1.0,
                                  flush_timeout_s=60.0, fault_drop=drop, fault_seed=seed * 1000 + i)
         node = AgentNode(settings, grid)
-        for attempt in range(20):  # hundreds of sessions opening at once: the router may refuse some
+        while True:  # hundreds of sessions opening at once on a loaded machine: some handshakes time out
             try:
                 node.open()
                 break
             except Exception:
-                if attempt == 19:
+                if time.monotonic() - t0 > CONNECT_TIMEOUT_S:
                     raise
                 time.sleep(0.5 + rng.random())
         nodes.append(node)
