@@ -8,7 +8,8 @@ rounds of observations, each followed by a publish of its dirty tiles (and a sta
 apart, optionally losing ``--fault-drop`` of its deltas on purpose (the digests and resyncs heal it).
 When every agent has published its last round, the processes send their grids here; the server is
 then polled until its fused map equals their offline merge (n, footholds and events exactly, mean
-and m2 to 1e-9 relative): ``settle_s`` is that moment after the last publish. Then each agent shuts
+and m2 to 1e-9 relative): ``settle_s`` is that moment after the last publish, an upper bound (the first
+comparison can only happen once every grid has arrived: ``first_check_after_last_publish_s``). Then each agent shuts
 down gracefully (its flush must find nothing missing).
 
 Prints one JSON object: agents, tiles, contributions, deltas, settle_s, the server's counters, the
@@ -172,6 +173,7 @@ def main(argv: list[str] | None = None) -> int:
             want = merged_tiles(r["tiles"][a] for r in reports for a in r["names"])
             last_publish = max(r["last_publish"] for r in reports)
             deadline = time.monotonic() + args.settle_timeout_s
+            first_check_s = time.monotonic() - last_publish
             matched = fused_equals(service, want)
             while not matched and time.monotonic() < deadline:
                 time.sleep(0.2)
@@ -185,6 +187,7 @@ def main(argv: list[str] | None = None) -> int:
             mm = service.registry.mission(MISSION)
             result.update({
                 "matched_offline_merge": matched, "settle_s": round(settle_s, 2),
+                "first_check_after_last_publish_s": round(first_check_s, 2),
                 "tiles": len(want), "contributions": mm.contribution_count() if mm else 0,
                 "deltas_published": sum(r["deltas"] for r in reports),
                 "connect_s_max": round(max(r["connected_s"] for r in reports), 1),
