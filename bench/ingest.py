@@ -16,7 +16,10 @@ Prints one JSON object: the end-to-end rate, the ingest thread's CPU time per de
 per-thread clock, and the ingest's per-stage counters), the CPU time per delta of every other thread
 of the server process (Zenoh's router and callback threads, the store thread), the bare subscriber's
 rate and its ratio, and the server's counters. The machine may be shared: CPU time per delta is the
-figure to compare between runs, wall rates only within one run. ``--deltas`` sets N.
+figure to compare between runs, wall rates only within one run; ``cpu_ratio_bare_to_fused`` (the bare
+subscriber's process CPU per delta over the server's) is what the wall ratio would be on idle cores,
+and holds when other work starves one phase of a run. ``--deltas`` sets N; ``--db`` gives the server
+another store (a ``postgresql://`` URL).
 """
 
 from __future__ import annotations
@@ -147,7 +150,7 @@ def cpu_by_thread(before: dict[int, tuple[str, float]], after: dict[int, tuple[s
     return {k: v for k, v in sorted(spent.items(), key=lambda kv: -kv[1]) if v > 0}
 
 
-def bench_fusion(n: int, agents: int, tiles: int, db: Path) -> dict[str, Any]:
+def bench_fusion(n: int, agents: int, tiles: int, db: Path | str) -> dict[str, Any]:
     endpoint = free_endpoint()
     settings = FusionSettings(listen=[endpoint], db=db, ingest_queue=max(65536, n + 1024),
                               resync_min_interval_s=5.0)
@@ -258,15 +261,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--deltas", type=int, default=30000)
     p.add_argument("--agents", type=int, default=4)
     p.add_argument("--tiles", type=int, default=16, help="tiles per agent")
+    p.add_argument("--db", default=None, help="the server's store (default: a fresh SQLite file)")
     args = p.parse_args(argv)
     cached_payloads(args.deltas, args.agents, args.tiles)
     cached_payloads(min(args.deltas, 20000), args.agents, args.tiles)
     with tempfile.TemporaryDirectory() as tmp:
-        fusion = bench_fusion(args.deltas, args.agents, args.tiles, Path(tmp) / "bench.sqlite")
+        fusion = bench_fusion(args.deltas, args.agents, args.tiles, args.db or Path(tmp) / "bench.sqlite")
     bare = bench_bare(args.deltas, args.agents, args.tiles)
     alone = bench_ingest_only(min(args.deltas, 20000), args.agents, args.tiles)
     result = {**fusion, **bare, **alone, "load_average_1min": os.getloadavg()[0],
+              "store": "postgresql" if str(args.db or "").startswith("postgres") else "sqlite",
               "ratio_fused_to_bare": fusion["fused_deltas_per_s"] / bare["bare_subscriber_per_s"],
+              "cpu_ratio_bare_to_fused": bare["bare_process_cpu_us_per_delta"]
+              / fusion["server_process_cpu_us_per_delta"],
               "target_deltas_per_s": 20000, "cells_per_layer": CELLS}
     print(json.dumps(result, indent=2))
     return 0
