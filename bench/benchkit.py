@@ -8,6 +8,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 
 def pin_one_core() -> bool:
@@ -87,3 +88,12 @@ def percentiles_ms(seconds: Sequence[float], *qs: float) -> dict[str, float]:
         return {}
     ms = np.asarray(seconds, np.float64) * 1e3
     return {f"p{q:g}_ms": round(float(np.percentile(ms, q)), 2) for q in qs}
+
+
+def postgres_cluster() -> Any:
+    """A throwaway PostgreSQL cluster (``deploy/postgres.py``; ``start()`` gives its URL, ``stop()`` and
+    ``remove()`` end it). ``deploy/`` is a folder beside the packages, not an installed package."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+    from deploy.postgres import PostgresCluster
+
+    return PostgresCluster.temporary()

@@ -18,8 +18,8 @@ of the server process (Zenoh's router and callback threads, the store thread), t
 rate and its ratio, and the server's counters. The machine may be shared: CPU time per delta is the
 figure to compare between runs, wall rates only within one run; ``cpu_ratio_bare_to_fused`` (the bare
 subscriber's process CPU per delta over the server's) is what the wall ratio would be on idle cores,
-and holds when other work starves one phase of a run. ``--deltas`` sets N; ``--db`` gives the server
-another store (a ``postgresql://`` URL).
+and holds when other work starves one phase of a run. ``--deltas`` sets N; ``--postgres`` puts the
+server's store in a throwaway PostgreSQL cluster (deploy/postgres.py) instead of a SQLite file.
 """
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ from typing import Any
 import msgpack
 import numpy as np
 import zenoh
+from benchkit import postgres_cluster
 
 from fusion_server.service import FusionService
 from fusion_server.settings import FusionSettings
@@ -261,16 +262,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--deltas", type=int, default=30000)
     p.add_argument("--agents", type=int, default=4)
     p.add_argument("--tiles", type=int, default=16, help="tiles per agent")
-    p.add_argument("--db", default=None, help="the server's store (default: a fresh SQLite file)")
+    p.add_argument("--postgres", action="store_true", help="a throwaway PostgreSQL cluster as the store")
     args = p.parse_args(argv)
     cached_payloads(args.deltas, args.agents, args.tiles)
     cached_payloads(min(args.deltas, 20000), args.agents, args.tiles)
-    with tempfile.TemporaryDirectory() as tmp:
-        fusion = bench_fusion(args.deltas, args.agents, args.tiles, args.db or Path(tmp) / "bench.sqlite")
+    cluster = postgres_cluster() if args.postgres else None
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            db = cluster.start() if cluster is not None else Path(tmp) / "bench.sqlite"
+            fusion = bench_fusion(args.deltas, args.agents, args.tiles, db)
+    finally:
+        if cluster is not None:
+            cluster.stop()
+            cluster.remove()
     bare = bench_bare(args.deltas, args.agents, args.tiles)
     alone = bench_ingest_only(min(args.deltas, 20000), args.agents, args.tiles)
     result = {**fusion, **bare, **alone, "load_average_1min": os.getloadavg()[0],
-              "store": "postgresql" if str(args.db or "").startswith("postgres") else "sqlite",
+              "store": "postgresql" if args.postgres else "sqlite",
               "ratio_fused_to_bare": fusion["fused_deltas_per_s"] / bare["bare_subscriber_per_s"],
               "cpu_ratio_bare_to_fused": bare["bare_process_cpu_us_per_delta"]
               / fusion["server_process_cpu_us_per_delta"],

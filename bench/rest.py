@@ -10,8 +10,8 @@ connection, that together send ``--requests`` requests of each kind, and the lat
 - ``plan``: corner to corner of the whole map (the planning grid ~1 M cells), one client, 3 runs.
 
 Prints one JSON object: p50 / p99 / max (ms) and requests/s per kind, the server's resident memory
-(empty, after loading the map, after every fused tile was read) and the known cells. ``--db`` points
-the server at another store URL instead of a fresh SQLite file (PostgreSQL: see deploy/postgres.py).
+(empty, after loading the map, after every fused tile was read) and the known cells. ``--postgres``
+puts the store in a throwaway PostgreSQL cluster (deploy/postgres.py) instead of a fresh SQLite file.
 """
 
 from __future__ import annotations
@@ -29,10 +29,10 @@ from typing import Any
 
 import httpx
 import numpy as np
-from benchkit import rss_bytes, start_server, stop_server
+from benchkit import postgres_cluster, rss_bytes, start_server, stop_server
 
 from fusion_server.fused_map import ContributionSnapshot
-from fusion_server.store import MissionRow, PendingWrites, Store
+from fusion_server.store import MissionRow, PendingWrites, open_store
 from schemas.cellstats import CellStats
 from schemas.geometry import CELLS_PER_TILE, TILE_CELLS
 from schemas.limits import STATS_LAYERS
@@ -57,10 +57,11 @@ def full_tile(rng: np.random.Generator) -> TileData:
     return TileData(stats, footholds, rng.integers(0, 2, CELLS_PER_TILE) * (footholds > 4))
 
 
-def build_store(db: Path, side: int, seed: int = 0) -> int:
-    """Write the map (two agents' contributions to each of ``side`` × ``side`` tiles); known cells."""
+def build_store(db: Path | str, side: int, seed: int = 0) -> int:
+    """Write the map (two agents' contributions to each of ``side`` × ``side`` tiles) into the store
+    ``db`` names (a SQLite file or a PostgreSQL URL); known cells."""
     rng = np.random.default_rng(seed)
-    with Store(db) as store:
+    with open_store(db) as store:
         store.write(PendingWrites([MissionRow(MISSION, RES_M, "stride")], [], [], []))
         for ty in range(side):
             rows = []
@@ -153,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--side", type=int, default=31, help="tiles per side of the map")
     p.add_argument("--requests", type=int, default=200, help="requests of each kind (8 clients)")
     p.add_argument("--plans", type=int, default=3)
-    p.add_argument("--db", default=None, help="store URL or file for the server (default: a fresh SQLite file)")
+    p.add_argument("--postgres", action="store_true", help="a throwaway PostgreSQL cluster as the store")
     args = p.parse_args(argv)
     from tqdm import tqdm
 
@@ -165,11 +166,11 @@ def main(argv: list[str] | None = None) -> int:
         proc, _base, _ = start_server(str(tmp / "empty.sqlite"), tmp)
         result["server_rss_empty_mb"] = round(rss_bytes(proc.pid) / 2**20, 1)
         stop_server(proc)
-        db = args.db
+        cluster = postgres_cluster() if args.postgres else None
+        db = cluster.start() if cluster is not None else str(tmp / "rest.sqlite")
+        result["store"] = "postgresql" if cluster is not None else "sqlite"
         t0 = time.perf_counter()
-        if db is None:
-            db = str(tmp / "rest.sqlite")
-            build_store(Path(db), args.side)
+        build_store(db, args.side)
         result["build_store_s"] = round(time.perf_counter() - t0, 1)
         t0 = time.perf_counter()
         proc, base, _ = start_server(db, tmp)
@@ -195,6 +196,9 @@ def main(argv: list[str] | None = None) -> int:
                 (read - result["server_rss_empty_mb"] * 2**20) / cells, 1)
         finally:
             stop_server(proc)
+            if cluster is not None:
+                cluster.stop()
+                cluster.remove()
     result["contributions_per_tile"] = len(AGENTS)
     result["load_average_1min"] = os.getloadavg()[0]
     print(json.dumps(result, indent=2))
