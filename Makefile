@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean zenohd
+.PHONY: demo test lint bench bench-deploy clean zenohd
 
 $(STAMP): pyproject.toml setup.py
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -26,6 +26,14 @@ bench: $(STAMP)
 	$(BIN)/python bench/agent_frames.py
 	$(BIN)/python bench/ingest.py
 	$(BIN)/sim-fleet bench --quick
+
+bench-deploy: $(STAMP)  ## the deployment figures (docs/PERFORMANCE.md, 2026-12-17); --postgres needs PostgreSQL's server
+	$(BIN)/python bench/rest.py
+	$(BIN)/python bench/freshness.py
+	$(BIN)/python bench/memory.py
+	$(BIN)/python bench/agents500.py --agents 300
+	$(BIN)/python bench/ingest.py --postgres
+	$(BIN)/python bench/rest.py --postgres
 
 zenohd:  ## the real Zenoh router, built once into ~/.cache/scoutmap (deploy/zenohd.py)
 	$(PY) -m deploy.zenohd build
