@@ -44,7 +44,8 @@ __all__ = ["DecodeArena", "LayerBatch", "TileBatch", "decode_tile_batch"]
 #
 # ``decode`` builds pydantic models (tens of µs a delta); the fusion server takes tens of thousands of
 # deltas a second, so it decodes them here straight into columns. A payload takes the fast path only
-# in its canonical form (what ``encode`` writes: every field present, exact Python types); its header
+# in its canonical form (what ``encode`` writes: every field present, exact Python types), read in one
+# C call per payload by the typed Structs of schemas.wire.canonical (no dict, no key string); its header
 # is judged by the model itself (each distinct header validated once and remembered, seq and t by
 # their extremes over the batch), its layers by the batch checks of schemas.wire.layer_batch. Any doubt,
 # whatever it is, sends the payload through ``decode_as``, which accepts it (its values then join the columns) or
