@@ -16,7 +16,10 @@ Prints one JSON object: the end-to-end rate, the ingest thread's CPU time per de
 per-thread clock, and the ingest's per-stage counters), the CPU time per delta of every other thread
 of the server process (Zenoh's router and callback threads, the store thread), the bare subscriber's
 rate and its ratio, and the server's counters. The machine may be shared: CPU time per delta is the
-figure to compare between runs, wall rates only within one run. ``--deltas`` sets N.
+figure to compare between runs, wall rates only within one run; ``cpu_ratio_bare_to_fused`` (the bare
+subscriber's process CPU per delta over the server's) is what the wall ratio would be on idle cores,
+and holds when other work starves one phase of a run. ``--deltas`` sets N; ``--postgres`` puts the
+server's store in a throwaway PostgreSQL cluster (deploy/postgres.py) instead of a SQLite file.
 """
 
 from __future__ import annotations
@@ -36,17 +39,19 @@ from typing import Any
 import msgpack
 import numpy as np
 import zenoh
+from benchkit import postgres_cluster
 
 from fusion_server.service import FusionService
 from fusion_server.settings import FusionSettings
 from schemas import codec, keys
 from schemas.cellstats import CellStats
-from schemas.limits import STATS_LAYERS
+from schemas.limits import SCHEMA_VERSION, STATS_LAYERS
 from schemas.messages import SlipLayer, StatsLayer, TileDelta
 from schemas.zenoh_config import zenoh_config_json
 
 MISSION = "bench"
 CELLS = 64
+READY_TIMEOUT_S = 600
 
 
 def free_endpoint() -> str:
@@ -80,9 +85,22 @@ def make_payloads(n: int, agents: int, tiles: int, seed: int = 0) -> list[tuple[
     return out
 
 
+def cached_payloads(n: int, agents: int, tiles: int) -> list[tuple[str, bytes]]:
+    """:func:`make_payloads`, kept in the temporary folder between the phases and processes of a run
+    (encoding 30 k deltas through the models takes tens of seconds on a loaded machine)."""
+    path = Path(tempfile.gettempdir()) / f"scoutmap-bench-ingest-v{SCHEMA_VERSION}-{n}-{agents}-{tiles}.msgpack"
+    if path.exists():
+        return [(k, p) for k, p in msgpack.unpackb(path.read_bytes(), raw=False)]
+    payloads = make_payloads(n, agents, tiles)
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    tmp.write_bytes(msgpack.packb(payloads, use_bin_type=True))
+    tmp.replace(path)
+    return payloads
+
+
 def publisher_main(endpoint: str, n: int, agents: int, tiles: int, ready: Any, go: Any, done: Any) -> None:
     """The separate publishing process: connect, wait until every key matches, then publish it all."""
-    payloads = make_payloads(n, agents, tiles)
+    payloads = cached_payloads(n, agents, tiles)
     conf = zenoh.Config.from_json5(zenoh_config_json("client", connect=[endpoint]))
     with zenoh.open(conf) as session:
         pubs = {key: session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
@@ -133,14 +151,14 @@ def cpu_by_thread(before: dict[int, tuple[str, float]], after: dict[int, tuple[s
     return {k: v for k, v in sorted(spent.items(), key=lambda kv: -kv[1]) if v > 0}
 
 
-def bench_fusion(n: int, agents: int, tiles: int, db: Path) -> dict[str, Any]:
+def bench_fusion(n: int, agents: int, tiles: int, db: Path | str) -> dict[str, Any]:
     endpoint = free_endpoint()
     settings = FusionSettings(listen=[endpoint], db=db, ingest_queue=max(65536, n + 1024),
                               resync_min_interval_s=5.0)
     with FusionService(settings) as service:
         counters = service.registry.counters
         proc, ready, go, _done = run_publisher(endpoint, n, agents, tiles)
-        if not ready.wait(120):
+        if not ready.wait(READY_TIMEOUT_S):
             raise RuntimeError("publisher never became ready")
         ours = {t.native_id: t.name for t in threading.enumerate() if t.native_id is not None}
         ingest_ident = service.ingest.thread_id
@@ -192,7 +210,7 @@ def bench_ingest_only(n: int, agents: int, tiles: int, batch: int = 2048) -> dic
     from fusion_server.ingest import Ingest
     from fusion_server.registry import Registry
 
-    payloads = make_payloads(n, agents, tiles)
+    payloads = cached_payloads(n, agents, tiles)
     settings = FusionSettings()
     ingest = Ingest(Registry(settings.res_m, settings.gia_support), settings)
     items = [("delta", key, payload) for key, payload in payloads]
@@ -225,7 +243,7 @@ def bench_bare(n: int, agents: int, tiles: int) -> dict[str, Any]:
     with zenoh.open(conf) as session:
         sub = session.declare_subscriber(keys.all_deltas(), on_sample)
         proc, ready, go, done = run_publisher(endpoint, n, agents, tiles)
-        if not ready.wait(120):
+        if not ready.wait(READY_TIMEOUT_S):
             raise RuntimeError("publisher never became ready")
         cpu0 = time.process_time()
         t0 = time.perf_counter()
@@ -244,13 +262,26 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--deltas", type=int, default=30000)
     p.add_argument("--agents", type=int, default=4)
     p.add_argument("--tiles", type=int, default=16, help="tiles per agent")
+    p.add_argument("--postgres", action="store_true", help="a throwaway PostgreSQL cluster as the store")
     args = p.parse_args(argv)
-    with tempfile.TemporaryDirectory() as tmp:
-        fusion = bench_fusion(args.deltas, args.agents, args.tiles, Path(tmp) / "bench.sqlite")
+    cached_payloads(args.deltas, args.agents, args.tiles)
+    cached_payloads(min(args.deltas, 20000), args.agents, args.tiles)
+    cluster = postgres_cluster() if args.postgres else None
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            db = cluster.start() if cluster is not None else Path(tmp) / "bench.sqlite"
+            fusion = bench_fusion(args.deltas, args.agents, args.tiles, db)
+    finally:
+        if cluster is not None:
+            cluster.stop()
+            cluster.remove()
     bare = bench_bare(args.deltas, args.agents, args.tiles)
     alone = bench_ingest_only(min(args.deltas, 20000), args.agents, args.tiles)
     result = {**fusion, **bare, **alone, "load_average_1min": os.getloadavg()[0],
+              "store": "postgresql" if args.postgres else "sqlite",
               "ratio_fused_to_bare": fusion["fused_deltas_per_s"] / bare["bare_subscriber_per_s"],
+              "cpu_ratio_bare_to_fused": bare["bare_process_cpu_us_per_delta"]
+              / fusion["server_process_cpu_us_per_delta"],
               "target_deltas_per_s": 20000, "cells_per_layer": CELLS}
     print(json.dumps(result, indent=2))
     return 0
