@@ -413,7 +413,7 @@ class ProprioFrames(_Model):
                 check_array(value, name, dtype, (self.n, *tail), finite=False)
                 if np.isinf(value).any():
                     raise WireError("non_finite", "inf values (NaN alone means undefined)", name)
-        if self.n > 1 and not bool((np.diff(self.t) >= 0).all()):
+        if self.n > 1 and not bool((self.t[1:] >= self.t[:-1]).all()):  # no subtraction: no overflow at ±1e308
             raise WireError("invalid", "t must not decrease", "t")
         return self
 
