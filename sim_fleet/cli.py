@@ -1,4 +1,5 @@
-"""``sim-fleet``: simulated scouts (``run``), the acceptance benchmarks (``bench``), the demo (``demo``)."""
+"""``sim-fleet``: simulated scouts (``run``), a team exploring (``explore``), the acceptance benchmarks
+(``bench``), the demo (``demo``)."""
 
 from __future__ import annotations
 
@@ -19,11 +20,19 @@ FLAGS: dict[str, Flag] = {
     "connect": Flag(metavar="ENDPOINT"),
     "listen": Flag(metavar="ENDPOINT"),
     "http": Flag(metavar="HOST:PORT"),
+    "field": Flag(metavar="XMIN,YMIN,XMAX,YMAX"),
+    "server_url": Flag(metavar="URL"),
 }
 """The flags' metavars (the rest, old names of renamed fields included, is generated from
 :class:`~sim_fleet.settings.SimSettings`)."""
-NOT_FOR: dict[str, tuple[str, ...]] = {"run": ("http", "listen"), "demo": ("route", "publish")}
-"""Settings a subcommand has no use for (the demo runs its own server and routes and always publishes)."""
+EXPLORE_ONLY = ("field", "speedup", "block_m", "server_url")
+"""Settings of the exploring subcommands (``explore``; ``demo`` all but ``server_url``)."""
+NOT_FOR: dict[str, tuple[str, ...]] = {
+    "run": ("http", "listen", *EXPLORE_ONLY), "demo": ("route", "publish", "server_url"),
+    "explore": ("http", "listen", "route"),
+}
+"""Settings a subcommand has no use for (the demo runs its own server and routes and always publishes;
+exploring scouts get their routes from the server)."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -49,11 +58,27 @@ def build_parser() -> argparse.ArgumentParser:
                        help="sensor preset of the walking and fleet runs (default: as sim-fleet run)")
     bench.add_argument("--out", type=Path, default=Path("runs/bench"), help="where runs and bench.json go")
 
-    demo = sub.add_parser("demo", help="fusion server + router + 3 scouts on lunar terrain, dashboard on :8000")
-    add_settings_arguments(demo, SimSettings, FLAGS, exclude=NOT_FOR["demo"])
-    demo.add_argument("--keep-serving", action="store_true", help="keep the server up after the scouts finish")
-    demo.add_argument("--out", type=Path, help="output folder (default runs/demo-<time>)")
+    _add_explore_parser(sub)
+    _add_demo_parser(sub)
     return parser
+
+
+def _add_explore_parser(sub: Any) -> None:
+    explore = sub.add_parser("explore", help="N scouts explore a field on the fusion server's tasks")
+    add_settings_arguments(explore, SimSettings, FLAGS, exclude=NOT_FOR["explore"])
+    explore.add_argument("--out", type=Path, help="output folder (default runs/explore-<time>)")
+    explore.add_argument("--no-progress", action="store_true", help="no progress bars")
+
+
+def _add_demo_parser(sub: Any) -> None:
+    demo = sub.add_parser("demo", help="fusion server + router + scouts exploring the lunar field (the team "
+                                       "mission), then the route table; dashboard on :8000 until Ctrl-C")
+    add_settings_arguments(demo, SimSettings, FLAGS, exclude=NOT_FOR["demo"])
+    demo.add_argument("--exit-when-done", action="store_true",
+                      help="stop the server and exit after the route table (tests, scripts)")
+    demo.add_argument("--keep-serving", action="store_true",
+                      help="(the default now; kept so old command lines parse)")
+    demo.add_argument("--out", type=Path, help="output folder (default runs/demo-<time>)")
 
 
 def _settings(args: argparse.Namespace) -> SimSettings:
@@ -108,30 +133,51 @@ def cmd_bench(args: argparse.Namespace) -> int:
                       sensors=args.sensors)
 
 
-def demo_settings(args: argparse.Namespace) -> SimSettings:
-    """The demo's settings: one scout per route of the lunar field unless a flag, variable or file says
-    how many; ``--connect`` is parsed (old command lines keep working) but the demo's scouts always
-    connect to its own router."""
-    from sim_fleet.fleet.demo import DEMO_ROUTES
+def cmd_explore(args: argparse.Namespace) -> int:
+    from sim_fleet.fleet.explore import run_explore
+    from sim_fleet.fleet.explore_report import print_exploration
+    from sim_fleet.report import print_run_table
+    from sim_fleet.terrains.friction import field_params
+    from sim_fleet.terrains.registry import make_terrain
 
+    settings = _settings(args)
+    out = args.out or Path("runs") / time.strftime("explore-%Y%m%d-%H%M%S")
+    terrain = make_terrain(settings.terrain, friction_field=field_params(settings.friction_field))
+    terrain.export_truth(out)
+    summaries, figures = run_explore(settings, terrain, out, list(settings.connect), settings.server_url,
+                                     progress=not args.no_progress)
+    print_run_table(summaries)
+    print_exploration(figures)
+    print(f"outputs in {out}/ (exploration.json, {', '.join(Path(p).name for p in figures['pictures'])})")
+    return 0 if not any(s["fell"] for s in summaries) else 1
+
+
+DEMO_DEFAULTS: dict[str, Any] = {"scouts": 3, "duration_s": 300.0}
+"""The demo's team mission unless a flag, variable or file says otherwise: 3 scouts (what 2 cores keep
+at real time on the onboard estimator) explore the lunar field for 5 minutes of mission time."""
+
+
+def demo_settings(args: argparse.Namespace) -> SimSettings:
+    """The demo's settings: :data:`DEMO_DEFAULTS` unless a flag, variable or file says otherwise;
+    ``--connect`` is parsed (old command lines keep working) but the demo's scouts always connect to its
+    own router."""
     settings = _settings(args)
     if "connect" in settings.model_fields_set:
         print("sim-fleet demo: --connect is ignored: the demo's scouts connect to its own router (--listen)",
               file=sys.stderr)
-    if "scouts" not in settings.model_fields_set:
-        settings = settings.model_copy(update={"scouts": len(DEMO_ROUTES)})
-    return settings
+    unset = {k: v for k, v in DEMO_DEFAULTS.items() if k not in settings.model_fields_set}
+    return settings.model_copy(update=unset) if unset else settings
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     from sim_fleet.fleet.demo import main as demo_main
 
-    return demo_main(demo_settings(args), keep_serving=args.keep_serving, out=args.out)
+    return demo_main(demo_settings(args), exit_when_done=args.exit_when_done, out=args.out)
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handler = {"run": cmd_run, "bench": cmd_bench, "demo": cmd_demo}[args.command]
+    handler = {"run": cmd_run, "explore": cmd_explore, "bench": cmd_bench, "demo": cmd_demo}[args.command]
     from agent.errors import AgentError
     from schemas.settings import SettingsFileError
 

@@ -151,6 +151,7 @@ class SimScout:
         self._route_cum = np.concatenate(([0.0], np.cumsum(seg)))  # arc length at each waypoint
         self.route_length_m = float(self._route_cum[-1])
         self._progress = 0.0
+        self._progress_done = 0.0  # progress on the routes walked before the current one (set_route)
         self._odometer = 0.0
         self._last_xy = self.data.qpos[0:2].copy()
         self._start_t = float(self.data.time)
@@ -197,6 +198,21 @@ class SimScout:
         d.qpos[7:] = info.stand_q
         d.qvel[:] = 0.0
 
+    def set_route(self, route: Sequence[tuple[float, float]]) -> None:
+        """Walk ``route`` from now on (an exploring scout's new task): the controller joins it past its
+        point nearest the estimated base; :attr:`distance_m` keeps the progress made on earlier routes.
+        An empty route stops the scout where it is (it trots in place)."""
+        here = self.controller.nav.last_xy if self.controller.nav is not None else self.data.qpos[0:2]
+        pts = [(float(x), float(y)) for x, y in route] or [(float(here[0]), float(here[1]))]
+        self._progress_done += self._progress
+        self._progress = 0.0
+        self.route = pts
+        self._route_np = np.asarray(pts, dtype=float)
+        seg = np.hypot(*np.diff(self._route_np, axis=0).T) if len(pts) > 1 else np.zeros(0)
+        self._route_cum = np.concatenate(([0.0], np.cumsum(seg)))
+        self.route_length_m = float(self._route_cum[-1])
+        self.controller.set_route(pts)
+
     # -- state --------------------------------------------------------------------------------------
     @property
     def t(self) -> float:
@@ -212,7 +228,7 @@ class SimScout:
 
     @property
     def distance_m(self) -> float:
-        return self._progress
+        return self._progress_done + self._progress
 
     @property
     def odometer_m(self) -> float:

@@ -15,17 +15,42 @@ keys, ``SCOUTMAP_*`` names and flags.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar
 
-from pydantic import Field
+from pydantic import AfterValidator, Field
 
 from agent.config import EstimatorParams
 from schemas.mission import DEFAULT_ROBOT, MissionId, MissionParams, RobotName
 from schemas.settings import DEFAULT_ENDPOINT, Endpoints, ProgramSettings, TextList, load_program_settings
 from sim_fleet.control.state import StateEstimate
 from sim_fleet.sensors.presets import DEFAULT_SENSOR_PRESET, SensorPresetName
+
+DEFAULT_FIELD_TEXT = "-10,-10,10,10"
+"""The lunar field, [-10, 10]² m (docs/design.md "Team exploration")."""
+
+
+def parse_field_text(text: str) -> tuple[float, float, float, float]:
+    """``"xmin,ymin,xmax,ymax"`` as four finite numbers with min < max (ValueError naming the fault)."""
+    parts = [p.strip() for p in str(text).split(",")]
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise ValueError(f"field must be four numbers xmin,ymin,xmax,ymax, got {text!r}") from None
+    if len(values) != 4 or not all(math.isfinite(v) for v in values):
+        raise ValueError(f"field must be four finite numbers xmin,ymin,xmax,ymax, got {text!r}")
+    xmin, ymin, xmax, ymax = values
+    if not (xmin < xmax and ymin < ymax):
+        raise ValueError(f"field needs xmin < xmax and ymin < ymax, got {text!r}")
+    return xmin, ymin, xmax, ymax
+
+
+def check_field_text(text: str) -> str:
+    parse_field_text(text)
+    return text
+
 
 DEMO_MISSION = "demo"
 """The mission of a simulated fleet unless one is named (``SimSettings.mission``, ``ScoutJob.mission``)."""
@@ -37,7 +62,7 @@ importing the simulator."""
 
 
 class SimSettings(ProgramSettings, MissionParams, EstimatorParams):
-    """What ``sim-fleet run`` and ``sim-fleet demo`` simulate, and how their scouts publish."""
+    """What ``sim-fleet run``, ``explore`` and ``demo`` simulate, and how their scouts publish."""
 
     model_config = ProgramSettings.model_config  # the settings behaviour, not the mixins' plain one
     TOML_TABLE: ClassVar[str | None] = "sim_fleet"
@@ -84,6 +109,20 @@ class SimSettings(ProgramSettings, MissionParams, EstimatorParams):
     """HTTP host:port of the demo's fusion server."""
     listen: Endpoints = Field(default_factory=lambda: [DEFAULT_ENDPOINT])
     """Zenoh endpoints of the demo's embedded router (its scouts connect there)."""
+    # ---- exploration (explore and demo; docs/design.md "Team exploration") ----
+    field: Annotated[str, AfterValidator(check_field_text)] = DEFAULT_FIELD_TEXT
+    """Field the scouts of explore and demo cover, xmin,ymin,xmax,ymax in m (the lunar field's)."""
+    speedup: float = Field(default=1.0, ge=0, le=100)
+    """Mission seconds per wall-clock second of explore and demo (1: real time; 0: as fast as possible)."""
+    block_m: float = Field(default=2.0, gt=0)
+    """Side of the square blocks coverage is counted in (m)."""
+    server_url: str | None = None
+    """HTTP base URL of the fusion server explore reports the coverage of (e.g. http://127.0.0.1:8000)."""
+
+    @property
+    def field_bbox(self) -> tuple[float, float, float, float]:
+        """The field as numbers."""
+        return parse_field_text(self.field)
 
     def scout_job_fields(self, index: int) -> dict[str, Any]:
         """The ``sim_fleet.fleet.ScoutJob`` fields of scout ``index`` (0-based) that come from these
@@ -98,6 +137,11 @@ class SimSettings(ProgramSettings, MissionParams, EstimatorParams):
             "slip": self.slip, "cot": self.cot, "gia": self.gia, "sensors": self.sensors,
             "state_estimate": self.state_estimate, "friction_field": self.friction_field,
         }
+
+    def explore_job_fields(self, index: int) -> dict[str, Any]:
+        """:meth:`scout_job_fields` plus what an exploring scout needs (``explore`` and ``demo``)."""
+        return {**self.scout_job_fields(index), "explore": True, "field": self.field_bbox,
+                "block_m": self.block_m, "speedup": self.speedup, "stop_at_goal": False}
 
 
 def load_settings(config: Path | None = None, **overrides: Any) -> SimSettings:

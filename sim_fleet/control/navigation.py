@@ -5,6 +5,11 @@ The yaw reference turns toward the waypoint at a bounded rate and never leads th
 the xy position reference integrates it but stays within ``pos_err_max_m`` of the base (a stumble
 does not wind the PD up); the height reference is ``height_m`` above the plane (normal to it), reached
 smoothly from the spawn height during the initial stand.
+
+The route may change while the scout walks (``set_route``: an exploring scout's new task): the
+navigator then heads for the first waypoint past the point of the new route nearest the base, so a
+path planned from a slightly older position never sends the scout back to its start; the yaw and
+position references carry on from where they are (no jump in the commands).
 """
 
 from __future__ import annotations
@@ -23,6 +28,38 @@ def wrap_rad(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def thin_path(path: list[tuple[float, float]], spacing_m: float) -> list[tuple[float, float]]:
+    """``path`` with waypoints at least ``spacing_m`` apart (the first and the last kept): a planner's
+    cell-by-cell polyline becomes legs the trot can steer along without zig-zagging."""
+    if len(path) <= 2:
+        return list(path)
+    out = [path[0]]
+    for p in path[1:-1]:
+        if math.hypot(p[0] - out[-1][0], p[1] - out[-1][1]) >= spacing_m:
+            out.append(p)
+    last = path[-1]
+    if len(out) > 1 and math.hypot(last[0] - out[-1][0], last[1] - out[-1][1]) < 0.5 * spacing_m:
+        out.pop()
+    out.append(last)
+    return out
+
+
+def nearest_leg_end(route: list[np.ndarray], xy: np.ndarray) -> int:
+    """Index of the end waypoint of the route's leg nearest ``xy`` (0 for a one-point route)."""
+    if len(route) < 2:
+        return 0
+    best_d, best_i = math.inf, 1
+    for i in range(len(route) - 1):
+        a, b = route[i], route[i + 1]
+        ab = b - a
+        ll = float(ab @ ab)
+        u = 0.0 if ll == 0.0 else min(1.0, max(0.0, float((xy - a) @ ab) / ll))
+        d = math.hypot(*(a + u * ab - xy))
+        if d < best_d:
+            best_d, best_i = d, i + 1
+    return best_i
+
+
 class Navigator:
     """Follows ``route`` (world (x, y) waypoints) at ``speed_mps``; holds the yaw and position references."""
 
@@ -37,6 +74,16 @@ class Navigator:
         self.yaw_ref = yaw_rad
         self.p_ref = pos.copy()
         self.z0 = float(pos[2])
+        self.last_xy = pos[0:2].copy()
+        """The base position (estimate) of the last tick: where a new route is joined."""
+
+    def set_route(self, route: list[np.ndarray]) -> None:
+        """Follow ``route`` from now on, joining it past the point nearest :attr:`last_xy`."""
+        if not route:
+            raise ValueError("a route needs at least one waypoint")
+        self.route = route
+        self.wp_index = nearest_leg_end(route, self.last_xy)
+        self.reached_goal = False
 
     def _steer(self, pos: np.ndarray, t_run_s: float) -> tuple[float, float]:
         """``(speed, yaw_rate)`` toward the current waypoint; advances past reached waypoints."""
@@ -70,6 +117,7 @@ class Navigator:
     def update(self, state: BodyState, walking: bool, plane: PlaneEstimate, normal: np.ndarray) -> Reference:
         """This tick's references (``walking``: the gait runs, so the body may move)."""
         prm, pos, dt = self.p, state.pos, state.dt_s
+        self.last_xy = pos[0:2].copy()
         speed, yaw_rate = self._steer(pos, state.t_run_s) if walking else (0.0, 0.0)
         self.yaw_ref += yaw_rate * dt
         lead = max(-prm.yaw_lead_max_rad, min(prm.yaw_lead_max_rad, wrap_rad(self.yaw_ref - state.yaw_rad)))

@@ -107,6 +107,13 @@ class TrotController:
         """Index of the waypoint being walked to."""
         return 0 if self.nav is None else self.nav.wp_index
 
+    def set_route(self, route: list[tuple[float, float]]) -> None:
+        """Walk ``route`` from now on (an exploring scout's new task; ``navigation.Navigator.set_route``):
+        joined past its point nearest the base, the gait and the references carry on."""
+        self.route = [np.asarray(w, dtype=float) for w in route]
+        if self.nav is not None:
+            self.nav.set_route(self.route)
+
     def _start(self, state: BodyState) -> tuple[Navigator, PlaneEstimate]:
         """First tick: the plane through the feet, the references at the current (estimated) pose."""
         info = self.info

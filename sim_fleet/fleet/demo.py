@@ -1,8 +1,10 @@
-"""``sim-fleet demo``: the embedded default in one command.
+"""``sim-fleet demo``: the team mission in one command.
 
-Starts the fusion server (with its embedded Zenoh router) as a child process, runs the scouts (one
-process each, publishing over Zenoh), prints the dashboard URL, and at the end compares the scouts'
-routes through ``paths/compare``: the paper's Table I, computed from the fused map.
+Starts the fusion server (with its embedded Zenoh router) as a child process, prints the dashboard URL,
+runs the exploring team (``sim_fleet.fleet.explore``: one process per scout, paced to the wall clock by
+``--speedup``), then compares the lunar field's routes through ``paths/compare`` on the map the team
+built (the paper's Table I from the fused map), and keeps serving the dashboard until Ctrl-C
+(``--exit-when-done``: stop after the table). Ctrl-C at any point stops the scouts and the server.
 """
 
 from __future__ import annotations
@@ -18,9 +20,8 @@ import httpx
 from rich.console import Console
 from rich.table import Table
 
-from sim_fleet.fleet.job import ScoutJob
-from sim_fleet.fleet.pool import run_fleet, write_summary
-from sim_fleet.plots import plot_run
+from sim_fleet.fleet.explore import run_explore
+from sim_fleet.fleet.explore_report import print_exploration
 from sim_fleet.report import print_run_table
 from sim_fleet.settings import SimSettings
 from sim_fleet.terrains.friction import field_params
@@ -92,9 +93,20 @@ def print_comparison(result: dict[str, Any], console: Console) -> None:
     console.print(table)
 
 
-def main(settings: SimSettings, keep_serving: bool = False, out: Path | None = None) -> int:
-    """Server, scouts, tables; the server is stopped on the way out whatever happens."""
-    console = Console()
+def _serve_until_interrupted(server: subprocess.Popen[bytes], base: str, console: Console) -> None:
+    """Keep the dashboard up until Ctrl-C (or until the server exits by itself)."""
+    console.print(f"[bold]mission done[/bold]; still serving {base}/ (the map the team built) — Ctrl-C to stop")
+    try:
+        while server.poll() is None:
+            time.sleep(0.5)
+    except KeyboardInterrupt:
+        console.print("stopping")
+
+
+def main(settings: SimSettings, exit_when_done: bool = False, out: Path | None = None) -> int:
+    """Server, the exploring team (paced by ``settings.speedup``), the tables; then the dashboard stays up
+    until Ctrl-C unless ``exit_when_done``. The server is stopped on the way out whatever happens."""
+    console = Console(width=None if sys.stdout.isatty() else 120)
     out = out or Path("runs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
     out.mkdir(parents=True, exist_ok=True)
     base = f"http://{settings.http}"
@@ -103,26 +115,20 @@ def main(settings: SimSettings, keep_serving: bool = False, out: Path | None = N
     server = _start_server(settings, out / "scoutmap.sqlite", out / "fusion-server.log")
     try:
         _wait_healthy(base, server)
+        pace = "as fast as possible" if settings.speedup == 0 else f"{settings.speedup:g}x real time"
         console.print(f"[bold]dashboard:[/bold] {base}/   (API docs {base}/docs)   log {out}/fusion-server.log")
-        jobs = []
-        for i in range(settings.scouts):
-            name = DEMO_ROUTES[i % len(DEMO_ROUTES)]
-            jobs.append(ScoutJob(**{
-                **settings.scout_job_fields(i), "route": terrain.route(name), "route_name": name,
-                "out_dir": str(out), "publish": True, "connect": list(settings.listen),
-                "state_dir": str(out / "agent-state"),
-            }))
-        summaries = run_fleet(jobs)
-        write_summary(out, summaries, {"settings": settings.model_dump()})
+        console.print(f"team mission: {settings.scouts} scouts explore {settings.field} on {settings.terrain} "
+                      f"for {settings.duration_s:g} s of mission time, {pace}")
+        summaries, figures = run_explore(settings.model_copy(update={"publish": True}), terrain, out,
+                                         list(settings.listen), server_url=base, state_dir=out / "agent-state")
         print_run_table(summaries, console)
-        routes = {f"{j.agent} {j.route_name}": j.route for j in jobs}
-        print_comparison(compare_routes(base, settings.mission, routes), console)
-        console.print(f"layers of the scouts' grids: {plot_run(out)}")
-        if keep_serving:
-            console.print(f"serving {base}/ — Ctrl-C to stop")
-            while server.poll() is None:
-                time.sleep(1.0)
+        print_exploration(figures, console)
+        routes = {name: terrain.route(name) for name in DEMO_ROUTES if name in terrain.routes}
+        if routes:
+            print_comparison(compare_routes(base, settings.mission, routes), console)
+        console.print(f"pictures: {', '.join(figures['pictures'])}")
+        if not exit_when_done:
+            _serve_until_interrupted(server, base, console)
     finally:
         _stop(server)
     return 0
-

@@ -51,3 +51,14 @@ class ScoutJob:
     state_dir: str | None = None
     stop_at_goal: bool = True
     batch_s: float = 0.1
+    # ---- exploration (sim-fleet explore / demo): the route is only the first step out ----
+    explore: bool = False
+    """Ask the fusion server for tasks and walk their paths (``sim_fleet.fleet.explorer``)."""
+    field: tuple[float, float, float, float] | None = None
+    """The field explored (xmin, ymin, xmax, ymax, m): coverage is measured over it."""
+    block_m: float = 2.0
+    """Side of the coverage blocks (m)."""
+    coverage_period_s: float = 5.0
+    """Mission seconds between coverage samples."""
+    speedup: float = 0.0
+    """Mission time per wall-clock second (1: real time); 0: as fast as the machine allows."""

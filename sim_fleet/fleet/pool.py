@@ -37,10 +37,12 @@ def run_scout(job: ScoutJob, progress_q: Any = None) -> dict[str, Any]:
     with ScoutRunner(job) as runner:
         while not runner.finished:
             runner.step()
-            _progress(progress_q, job.agent, t=runner.t, distance=runner.distance_m,
-                      fallen=runner.fallen, done=False)
+            distance = runner.odometer_m if job.explore else runner.distance_m
+            _progress(progress_q, job.agent, t=runner.t, distance=distance, fallen=runner.fallen, done=False,
+                      extra=runner.progress_note())
         summary = runner.finish()
-    _progress(progress_q, job.agent, t=summary["sim_time_s"], distance=summary["distance_m"],
+    _progress(progress_q, job.agent, t=summary["sim_time_s"],
+              distance=summary["odometer_m"] if job.explore else summary["distance_m"],
               fallen=summary["fell"], done=True)
     return summary
 
@@ -50,13 +52,16 @@ def run_fleet(jobs: Sequence[ScoutJob], progress: bool = True, workers: int | No
     progress bar per scout; return the summaries in job order."""
     ctx = mp.get_context("spawn")
     manager = ctx.Manager()
-    progress_q = manager.Queue(maxsize=10_000)
-    started = time.perf_counter()
-    with ctx.Pool(processes=workers or len(jobs), maxtasksperchild=1) as pool:
-        pending = [pool.apply_async(run_scout, (job, progress_q)) for job in jobs]
-        _watch(jobs, pending, progress_q, progress)
-        summaries = [p.get() for p in pending]
-    manager.shutdown()
+    try:
+        progress_q = manager.Queue(maxsize=10_000)
+        started = time.perf_counter()
+        # leaving the block early (Ctrl-C, a scout's error) terminates the scouts: no stray processes
+        with ctx.Pool(processes=workers or len(jobs), maxtasksperchild=1) as pool:
+            pending = [pool.apply_async(run_scout, (job, progress_q)) for job in jobs]
+            _watch(jobs, pending, progress_q, progress)
+            summaries = [p.get() for p in pending]
+    finally:
+        manager.shutdown()
     for s in summaries:
         s["fleet_wall_s"] = time.perf_counter() - started
     return summaries
@@ -76,7 +81,7 @@ def _watch(jobs: Sequence[ScoutJob], pending: list[Any], progress_q: Any, show: 
                 msg = progress_q.get(timeout=0.2)
             except queue.Empty:
                 continue
-            info = f"{msg['distance']:.1f} m" + (" FELL" if msg.get("fallen") else "")
+            info = f"{msg['distance']:.1f} m" + (" FELL" if msg.get("fallen") else "") + msg.get("extra", "")
             bar.update(tasks[msg["agent"]], completed=msg["t"], info=info)
             if msg.get("done"):
                 bar.update(tasks[msg["agent"]], completed=bar.tasks[tasks[msg["agent"]]].total)

@@ -20,8 +20,12 @@ from agent.kinematics import RobotModel
 from agent.node import AgentNode
 from agent.pipeline import ScoutPipeline
 from agent.settings import AgentSettings
+from agent.task_client import TaskingNode
+from agent.tasking import TaskFollower
 from sim_fleet.evaluate import DRIFT_XY_BUDGET, DRIFT_Z_BUDGET, DriftProfile, drift_profile
+from sim_fleet.fleet.explorer import Explorer
 from sim_fleet.fleet.job import ScoutJob
+from sim_fleet.fleet.pacing import Pacer
 from sim_fleet.plots import plot_drift
 from sim_fleet.scout import SimScout
 from sim_fleet.terrains.friction import field_params
@@ -32,14 +36,17 @@ DRIFT_EVERY = 10
 """Keep one frame in this many for the drift profile (50 Hz at 500 Hz control: a few MB a long run)."""
 
 
-def open_node(job: ScoutJob, pipeline: ScoutPipeline) -> AgentNode:
+def open_node(job: ScoutJob, pipeline: ScoutPipeline, follower: TaskFollower | None = None) -> AgentNode:
     """An open node publishing ``pipeline``'s grid; the caller steps the pipeline and calls ``poll``. Its
-    settings are the job's alone: the ``SCOUTMAP_*`` environment of ``sim-fleet`` is not a scout-agent's."""
+    settings are the job's alone: the ``SCOUTMAP_*`` environment of ``sim-fleet`` is not a scout-agent's.
+    With a ``follower`` (an exploring scout) it is a :class:`TaskingNode`: its statuses carry the task."""
     settings = AgentSettings.explicit(
         mission=job.mission, agent=job.agent, robot=job.robot, connect=list(job.connect),
         publish_period_s=job.publish_period_s, state_dir=Path(job.state_dir) if job.state_dir else None,
         res_m=job.res_m, gia_support=job.gia_support,
     )
+    if follower is not None:
+        return TaskingNode(settings, pipeline, follower=follower).open()
     return AgentNode(settings, pipeline).open()
 
 
@@ -68,6 +75,9 @@ class ScoutRunner:
         the drift profile (the frames themselves are not kept)."""
         self._recorder: Any = None
         self._node: AgentNode | None = None
+        self.follower = TaskFollower() if job.explore else None
+        self.explorer: Explorer | None = None
+        self.pacer = Pacer(job.speedup)
         self._wall0 = time.perf_counter()
         self._sim_wall = 0.0
 
@@ -81,7 +91,10 @@ class ScoutRunner:
             path.parent.mkdir(parents=True, exist_ok=True)
             self._recorder = ProprioLogWriter(path)
         if self.job.publish:
-            self._node = open_node(self.job, self.pipeline)
+            self._node = open_node(self.job, self.pipeline, self.follower)
+        if self.follower is not None:
+            node = self._node if isinstance(self._node, TaskingNode) else None
+            self.explorer = Explorer(self.job, self.scout, self.pipeline.grid, node, self.follower)
         return self
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
@@ -102,12 +115,26 @@ class ScoutRunner:
         return float(self.scout.distance_m)
 
     @property
+    def odometer_m(self) -> float:
+        return float(self.scout.odometer_m)
+
+    def progress_note(self) -> str:
+        """A few words for the progress bar: an exploring scout's task state and tasks done."""
+        if self.follower is None:
+            return ""
+        c = self.follower.counters()
+        return f" {self.follower.state} ({c['tasks_reached']} reached)"
+
+    @property
     def fallen(self) -> bool:
         return bool(self.scout.fallen)
 
     @property
     def finished(self) -> bool:
-        """Out of time, fallen, or at the goal (when the job stops there)."""
+        """Out of time, fallen, or at the goal (when the job stops there; an exploring scout: when the
+        server says the field is covered)."""
+        if self.explorer is not None:
+            return self.t >= self.job.duration_s or self.fallen or self.explorer.covered
         return (
             self.t >= self.job.duration_s
             or self.fallen
@@ -130,8 +157,11 @@ class ScoutRunner:
                                           truth.base_p[k], truth.base_q[k], truth.base_v[k]]))
         if self._recorder is not None:
             self._recorder.write(frames)
+        if self.explorer is not None:
+            self.explorer.after_batch(frames, truth)
         if self._node is not None:
             self._node.poll(frames)
+        self.pacer.wait(self.t)
 
     def finish(self) -> dict[str, Any]:
         """Flush, save the outputs, and return the summary."""
@@ -158,7 +188,11 @@ class ScoutRunner:
             "state_estimate": self.job.state_estimate,
             "sensors": self.job.sensors,
             "estimation": self.drift().summary(),
+            "odometer_m": self.scout.odometer_m,
         }
+        if self.explorer is not None:
+            self.explorer.sample(self.t)
+            summary["exploration"] = {**self.explorer.summary(), "paced_behind_s": self.pacer.behind_s}
         if self.job.out_dir:
             self._save(Path(self.job.out_dir) / self.job.agent, summary)
         return summary
