@@ -32,7 +32,8 @@ DEMO_ROUTES = ("direct", "via-a", "via-b")
 
 def _start_server(settings: SimSettings, db: Path, log_path: Path) -> subprocess.Popen[bytes]:
     cmd = [sys.executable, "-m", "fusion_server.cli", "--http", settings.http, "--db", str(db),
-           "--res", str(settings.res_m), "--gia-support", settings.gia_support]
+           "--res", str(settings.res_m), "--gia-support", settings.gia_support,
+           f"--field={settings.field}", "--explore-block-m", str(settings.block_m)]
     for endpoint in settings.listen:
         cmd += ["--listen", endpoint]
     log = log_path.open("wb")
