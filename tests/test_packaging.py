@@ -179,7 +179,7 @@ def test_installed_sim_fleet_demo_runs(installed: Path, tmp_path: Path) -> None:
     http, zport = _free_port(), _free_port()
     out = tmp_path / "demo"
     cmd = [str(installed / "sim-fleet"), "demo", "--scouts", "1", "--duration", "3", "--http", f"127.0.0.1:{http}",
-           "--listen", f"tcp/127.0.0.1:{zport}", "--mission", "pkg-test", "--out", str(out)]
+           "--listen", f"tcp/127.0.0.1:{zport}", "--mission", "pkg-test", "--out", str(out), "--exit-when-done"]
     proc = subprocess.run(cmd, cwd=tmp_path, env=_env(installed), capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     assert "route comparison" in proc.stdout and "direct" in proc.stdout

@@ -108,8 +108,9 @@ def test_two_scouts_cover_a_small_field(tmp_path: Path) -> None:
         # the fused map holds what the scouts' own grids hold (nothing lost on the way)
         assert final["fused"] >= final["own"] - 1e-9
         summary = json.loads((out / "run_summary.json").read_text())
-        for scout in summary["scouts"]:
-            assert scout["exploration"]["tasks"]["tasks_reached"] >= 1, scout["exploration"]["tasks"]
+        for scout in summary["scouts"]:  # each followed several targets (a target ends when reached or
+            # when its block is mapped on the way)
+            assert scout["exploration"]["tasks"]["tasks_taken"] >= 2, scout["exploration"]["tasks"]
         assert "team exploration" in proc.stdout and (out / "coverage.png").exists() \
             and (out / "exploration.png").exists()
         # the statuses carried the task: the server shows both scouts with their own account

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -230,3 +231,9 @@ def test_explore_and_demo_flags(capsys: pytest.CaptureFixture[str], monkeypatch:
     assert demo_settings(parser.parse_args(["demo", "--scouts", "4", "--duration", "20"])).scouts == 4
     assert main(["explore", "--field", "1,2,3", "--no-publish"]) == 2
     assert "field" in capsys.readouterr().err
+
+
+def test_explore_without_a_router_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["explore", "--terrain", "flat", "--field=-4,-4,4,4", "--duration", "1", "--no-progress",
+                 "--connect", "tcp/127.0.0.1:9", "--out", str(tmp_path)]) == 2
+    assert "cannot connect" in capsys.readouterr().err
