@@ -35,6 +35,8 @@ from sim_fleet.fleet.pool import run_fleet, write_summary
 from sim_fleet.settings import SimSettings
 from sim_fleet.terrains.base import Terrain
 
+COVERAGE_PERIOD_S = 5.0
+"""Mission seconds between two points of the team's coverage curves (the scouts sample as often)."""
 POLL_PERIOD_S = 5.0
 """Wall seconds between two reads of the fused map's coverage."""
 
@@ -137,10 +139,11 @@ class CoveragePoller:
 def summarize(summaries: list[dict[str, Any]], grid: BlockGrid, duration_s: float,
               poller: CoveragePoller | None, final_fused: set[int] | None) -> dict[str, Any]:
     """The fleet's exploration figures: team curves over mission time and the totals."""
-    period = 5.0
-    times = [round(k * period, 6) for k in range(math.floor(duration_s / period) + 1)]
-    if times[-1] < duration_s:
-        times.append(duration_s)
+    period = COVERAGE_PERIOD_S
+    end_s = max([duration_s, *(float(s["sim_time_s"]) for s in summaries)])  # the last batch may end past it
+    times = [round(k * period, 6) for k in range(math.floor(end_s / period) + 1)]
+    if times[-1] < end_s:
+        times.append(end_s)
     own = [[(float(t), list(o)) for t, o, _ in s["exploration"]["coverage_series"]] for s in summaries]
     foot = [[(float(t), list(f)) for t, _, f in s["exploration"]["coverage_series"]] for s in summaries]
     return {

@@ -21,7 +21,7 @@ def print_exploration(figures: dict[str, Any], console: Console | None = None) -
     fused = [(s["mission_t_s"], s["fused"]) for s in figures.get("fused_samples", [])
              if s.get("mission_t_s") is not None and s.get("fused") is not None]
     step = max(1, len(times) // 6)
-    for i in [*list(range(0, len(times), step))[1:], len(times) - 1]:
+    for i in sorted({*range(step, len(times), step), len(times) - 1}):
         near = [f for t, f in fused if t <= times[i] + 1e-9]
         table.add_row(f"{times[i]:.0f}", f"{100 * own[i]:.0f} %", f"{100 * foot[i]:.0f} %",
                       f"{100 * near[-1]:.0f} %" if near else "—")

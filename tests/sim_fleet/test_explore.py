@@ -237,3 +237,32 @@ def test_explore_without_a_router_is_a_clear_error(tmp_path: Path, capsys: pytes
     assert main(["explore", "--terrain", "flat", "--field=-4,-4,4,4", "--duration", "1", "--no-progress",
                  "--connect", "tcp/127.0.0.1:9", "--out", str(tmp_path)]) == 2
     assert "cannot connect" in capsys.readouterr().err
+
+
+def test_the_fleet_figures_table_and_coverage_picture(tmp_path: Path) -> None:
+    from rich.console import Console
+
+    from sim_fleet.fleet.explore import summarize
+    from sim_fleet.fleet.explore_plots import plot_coverage
+    from sim_fleet.fleet.explore_report import print_exploration
+
+    grid = BlockGrid((0.0, 0.0, 4.0, 4.0), 2.0)
+
+    def scout(series: list[tuple[float, list[int], list[int]]], odometer: float) -> dict[str, object]:
+        return {"odometer_m": odometer, "fell": False, "sim_time_s": series[-1][0],
+                "exploration": {"coverage_series": [list(s) for s in series],
+                                "tasks": {"tasks_taken": 2, "tasks_reached": 1, "tasks_abandoned": 0}}}
+
+    summaries = [scout([(0.0, [0], [0]), (5.0, [0, 1], [0, 1]), (10.0, [0, 1], [0, 1, 2])], 3.0),
+                 scout([(0.0, [3], [3]), (10.0, [3], [3])], 1.5)]
+    figures = summarize(summaries, grid, 10.0, None, {0, 1, 3})  # type: ignore[arg-type]
+    assert figures["times_s"] == [0.0, 5.0, 10.0]
+    assert figures["team_own"] == [0.5, 0.75, 0.75] and figures["team_footprint"] == [0.5, 0.75, 1.0]
+    final = figures["final"]
+    assert (final["fused"], final["distance_m"], final["falls"], final["mission_time_s"]) == (0.75, 4.5, 0, 10.0)
+    assert final["tasks"] == {"tasks_taken": 4, "tasks_reached": 2, "tasks_abandoned": 0}
+    console = Console(width=120, record=True)
+    print_exploration(figures, console)
+    text = console.export_text()
+    assert "team exploration" in text and "fused map 75 %" in text and "4 m walked" in text
+    assert plot_coverage(figures, tmp_path / "c.png").stat().st_size > 1000
