@@ -176,13 +176,6 @@ class TaskFollower:
         else:
             self.tasks_abandoned += 1
 
-    def abandon(self, t_s: float) -> bool:
-        """Give the current task up now (the scout judged the way ahead unsafe); False without one."""
-        if self.state != "en_route":
-            return False
-        self._finish("abandoned", t_s)
-        return True
-
     def update(self, t_s: float, xy: XY, arrived: bool = False, fallen: bool = False) -> TaskState:
         """Advance with the scout's estimate at ``t_s`` (``arrived``: its navigator reached the path's
         end; ``fallen``: it fell); returns the state to report."""

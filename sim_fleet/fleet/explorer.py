@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-from collections import deque
 
 import numpy as np
 
@@ -27,15 +26,6 @@ from sim_fleet.truth import TruthBatch
 WAYPOINT_SPACING_M = 0.75
 """A task's path is thinned to legs at least this long before the navigator gets it."""
 COS_FALL = math.cos(math.radians(FALL_TILT_DEG))
-STEEP_TILT_DEG = 16.0
-"""Estimated body tilt that makes a scout give its task up and back off: the body pitches and rolls 0.8 ×
-the ground plane under its feet (``TrotParams.tilt_gain``), so this is ground of about 20°, a crater's
-wall; the lunar field's undulations stay below about 15° of ground (12° of body)."""
-BACK_OFF_M = 1.0
-"""How far back along its own track a scout retreats from steep ground."""
-TRACK_KEEP_S = 30.0
-"""Mission seconds of the scout's own track kept for backing off."""
-COS_STEEP = math.cos(math.radians(STEEP_TILT_DEG))
 
 
 def estimated_tilt_cos(q_xyzw: np.ndarray) -> float:
@@ -81,9 +71,6 @@ class Explorer:
         """``(t_s, own-grid blocks, footprint blocks)`` so far, one sample per coverage period."""
         self._next_sample_s = 0.0
         self.fallen_estimate = False
-        self.track: deque[tuple[float, float, float]] = deque()
-        """``(t_s, x, y)`` of the scout's estimate, one per batch, over ``TRACK_KEEP_S``."""
-        self.steep_retreats = 0
 
     @property
     def covered(self) -> bool:
@@ -93,15 +80,9 @@ class Explorer:
     def after_batch(self, frames: ProprioFrames, truth: TruthBatch) -> None:
         t = float(frames.t[-1])
         xy = (float(frames.base_p[-1, 0]), float(frames.base_p[-1, 1]))
-        tilt_cos = min(estimated_tilt_cos(q) for q in frames.base_q[::10])
-        self.fallen_estimate = self.fallen_estimate or tilt_cos < COS_FALL or bool(truth.trunk_contact.any())
+        self.fallen_estimate = self.fallen_estimate or estimated_tilt_cos(frames.base_q[-1]) < COS_FALL \
+            or bool(truth.trunk_contact.any())
         follower, scout = self.follower, self.scout
-        self.track.append((t, *xy))
-        while self.track[0][0] < t - TRACK_KEEP_S:
-            self.track.popleft()
-        if follower.state == "en_route" and tilt_cos < COS_STEEP and follower.abandon(t):
-            self.steep_retreats += 1
-            scout.set_route([xy, self.back_off_point(xy)])
         before = follower.state
         state = follower.update(t, xy, arrived=before == "en_route" and scout.reached_goal,
                                 fallen=self.fallen_estimate)
@@ -120,14 +101,6 @@ class Explorer:
         if t >= self._next_sample_s:
             self.sample(t)
 
-    def back_off_point(self, xy: tuple[float, float]) -> tuple[float, float]:
-        """The newest point of the scout's own track at least ``BACK_OFF_M`` from ``xy`` (the oldest kept
-        when none is that far)."""
-        for _, x, y in reversed(self.track):
-            if math.hypot(x - xy[0], y - xy[1]) >= BACK_OFF_M:
-                return x, y
-        return self.track[0][1], self.track[0][2]
-
     def sample(self, t_s: float) -> None:
         """Record the coverage now (called per period and once at the end)."""
         # the node's queryable thread reads the grid too: read it under the node's lock
@@ -145,5 +118,4 @@ class Explorer:
             "coverage_series": [[t, own, foot] for t, own, foot in self.series],
             "tasks": self.follower.counters(), "task_state": self.follower.state,
             "covered_by_server": self.follower.covered, "fallen_estimate": self.fallen_estimate,
-            "steep_retreats": self.steep_retreats,
         }
