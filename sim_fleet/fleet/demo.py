@@ -40,7 +40,7 @@ def _start_server(settings: SimSettings, db: Path, log_path: Path) -> subprocess
     return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
 
 
-def _wait_healthy(base: str, proc: subprocess.Popen[bytes], timeout_s: float = 30.0) -> None:
+def _wait_healthy(base: str, proc: subprocess.Popen[bytes], timeout_s: float = 180.0) -> None:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         if proc.poll() is not None:
