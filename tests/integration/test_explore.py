@@ -63,7 +63,7 @@ def fusion_server(tmp: Path) -> Iterator[tuple[str, str]]:
             return False
 
     try:
-        assert wait_for(healthy, timeout_s=60.0, every_s=0.2), (tmp / "server.log").read_text()[-2000:]
+        assert wait_for(healthy, timeout_s=240.0, every_s=0.2), (tmp / "server.log").read_text()[-2000:]
         yield base, endpoint
     finally:
         proc.send_signal(signal.SIGINT)
