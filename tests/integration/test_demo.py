@@ -59,6 +59,12 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+def _default_sigint() -> None:
+    """In the child: SIGINT as in a terminal's foreground job (a background runner such as ``nohup ... &``
+    starts its jobs with SIGINT ignored, and Python then installs no KeyboardInterrupt handler)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_short_demo_prints_the_route_comparison(tmp_path: Path) -> None:
     http, zenoh_port = _free_port(), _free_port()
     proc = subprocess.run(
@@ -96,6 +102,7 @@ def test_the_demo_is_paced_keeps_serving_and_stops_cleanly_on_ctrl_c(tmp_path: P
         [str(BIN / "sim-fleet"), "demo", "--scouts", "1", "--duration", "25", "--http", f"127.0.0.1:{http}",
          "--listen", f"tcp/127.0.0.1:{zenoh_port}", "--mission", mission, "--out", str(tmp_path / "out")],
         stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "COLUMNS": "160"},
+        preexec_fn=_default_sigint,
     )
     try:
         def mission_t() -> float | None:

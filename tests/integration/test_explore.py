@@ -1,7 +1,7 @@
 """Team exploration end to end: a real ``fusion-server`` (its embedded Zenoh router, its planner) and
 simulated scouts in their own processes asking it for tasks over Zenoh.
 
-1. ``sim-fleet explore``: 2 scouts on an 8 × 8 m flat field reach a stated share of the field's 2 m
+1. ``sim-fleet explore``: 2 scouts on an 8 × 8 m flat field reach in 40 s a stated share of the field's 2 m
    blocks in the fused map, every scout reaching targets, no fall.
 2. A scout SIGKILLed while it walks to its target: the server releases the target (its liveliness
    token is gone) and the remaining scout later maps the block it was walking to.
@@ -35,9 +35,10 @@ pytestmark = pytest.mark.slow
 
 BIN = Path(sys.executable).parent
 FIELD = "-4,-4,4,4"
-COVERAGE_60S = 0.5
-"""Share of the 16 blocks two scouts map in 60 s of mission time (each walks about 11 m, and 2 m of
-walk enters a new block when the targets waste little travel; measured: see the test's message)."""
+COVERAGE_40S = 0.5
+"""Share of the 16 blocks two scouts map in 40 s of mission time: each walks about 7 m after its 1 s
+stand and the 1 m walk out; a block entered every 2 m or so when the targets waste little travel (a run
+on this machine had 69 % of the blocks known after 30 s)."""
 
 
 def _free_port() -> int:
@@ -96,15 +97,15 @@ def test_two_scouts_cover_a_small_field(tmp_path: Path) -> None:
         out = tmp_path / "run"
         proc = subprocess.run(
             [str(BIN / "sim-fleet"), "explore", "--scouts", "2", "--terrain", "flat", f"--field={FIELD}",
-             "--duration", "60", "--speedup", "0", "--connect", endpoint, "--server-url", base,
+             "--duration", "40", "--speedup", "0", "--connect", endpoint, "--server-url", base,
              "--mission", mission, "--out", str(out), "--no-progress"],
-            capture_output=True, text=True, timeout=1200, env={**os.environ, "COLUMNS": "160"},
+            capture_output=True, text=True, timeout=2400, env={**os.environ, "COLUMNS": "160"},
         )
         assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
         figures = json.loads((out / "exploration.json").read_text())
         final = figures["final"]
         assert final["falls"] == 0
-        assert final["fused"] >= COVERAGE_60S, f"fused coverage {final['fused']:.2f} < {COVERAGE_60S}: {final}"
+        assert final["fused"] >= COVERAGE_40S, f"fused coverage {final['fused']:.2f} < {COVERAGE_40S}: {final}"
         # the fused map holds what the scouts' own grids hold (nothing lost on the way)
         assert final["fused"] >= final["own"] - 1e-9
         summary = json.loads((out / "run_summary.json").read_text())
@@ -123,7 +124,7 @@ def test_a_killed_scouts_target_is_released_and_its_area_taken_over(tmp_path: Pa
     mission = "explore-kill"
     ctx = mp.get_context("spawn")
     with fusion_server(tmp_path) as (base, endpoint):
-        settings = SimSettings.explicit(scouts=2, terrain="flat", field=FIELD, duration_s=150.0, speedup=0.0,
+        settings = SimSettings.explicit(scouts=2, terrain="flat", field=FIELD, duration_s=120.0, speedup=0.0,
                                         mission=mission, connect=[endpoint])
         jobs = explore_jobs(settings, make_terrain("flat"), tmp_path / "run", [endpoint])
         procs = [ctx.Process(target=run_scout, args=(job,), name=job.agent) for job in jobs]
