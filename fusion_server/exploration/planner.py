@@ -19,10 +19,12 @@ scouts as their own statuses describe them and the operator overrides, and retur
   ``reached`` for that target), when its block becomes known (someone mapped it), when the scout
   abandons it (status ``abandoned`` for that target, or no progress of ``progress_m`` toward it for
   ``abandon_after_s`` of its mission time; the block is then avoided by everyone for
-  ``avoid_abandoned_s``), and when the scout falls or goes offline (its claim is released, it gets no
+  ``avoid_abandoned_s``; a reached block for ``avoid_reached_s``, until its cells arrive), and when the
+  scout falls or goes offline (its claim is released, it gets no
   target).
 - **Operator overrides** win over the planner until the scout reaches them (``reached_overrides`` tells
-  the caller to clear them) or the operator clears them.
+  the caller to clear them) or the operator clears them; the override's block counts as claimed, so a
+  scout the planner had sent to that block gets another target.
 
 Nothing here reads a clock: time is each scout's own mission time, so a step depends only on its inputs
 and on the statuses seen before (asking for a task changes nothing).
@@ -62,6 +64,9 @@ class PlannerConfig:
     """Progress toward the target that counts (above the pose noise of a standing scout)."""
     avoid_abandoned_s: float = 120.0
     """Mission time an abandoned block stays out of every scout's candidates."""
+    avoid_reached_s: float = 10.0
+    """Mission time a reached block stays out of the candidates: the scout's deltas (every 0.5 s) may
+    reach the map after its status says it arrived, and the block must not be handed out again."""
     overhead_cost: float = 3.0
     """Cost added to every trip (about 2 m of typical ground): prefers trips that gain several blocks."""
     unknown_cost: float = 1.5
@@ -74,7 +79,7 @@ class PlannerConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-        for name in ("separation_m", "avoid_abandoned_s", "overhead_cost", "unknown_cost"):
+        for name in ("separation_m", "avoid_abandoned_s", "avoid_reached_s", "overhead_cost", "unknown_cost"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
@@ -167,7 +172,7 @@ class Planner:
                     free.append(s)
                     continue
                 if claim is None or claim.reason != "operator" or claim.target != override:
-                    claim = self._new_claim(s, override, None, "operator")
+                    claim = self._new_claim(s, override, grid.field.block_of(*override), "operator")
                 else:
                     self._track(claim, s)
                 self._claims[s.agent] = claim
@@ -186,10 +191,20 @@ class Planner:
                     out.abandoned.append(s.agent)
                     if claim.block is not None:
                         self._avoid[claim.block] = s.t + cfg.avoid_abandoned_s
+                elif done and claim.block is not None:  # reached; its cells may not have arrived yet
+                    self._avoid[claim.block] = max(self._avoid.get(claim.block, 0.0), s.t + cfg.avoid_reached_s)
                 if done or abandoned:
                     self._claims.pop(s.agent, None)
                     claim = None
             if claim is None:
+                free.append(s)
+        # an operator's target takes its block: a scout the planner sent there is re-planned
+        operator_blocks = {c.block: a for a, c in self._claims.items() if c.reason == "operator" and c.block}
+        for s in scouts:
+            c = self._claims.get(s.agent)
+            if c is not None and c.block is not None and c.reason == "frontier" \
+                    and operator_blocks.get(c.block, s.agent) != s.agent:
+                del self._claims[s.agent]
                 free.append(s)
         if free:
             self._assign(grid, block_known, free)
