@@ -57,11 +57,17 @@ def explore_jobs(settings: SimSettings, terrain: Terrain, out: Path, connect: li
     return jobs
 
 
-def fused_blocks(base: str, mission: str, grid: BlockGrid, timeout_s: float = 10.0) -> set[int] | None:
+def bearer(token: str | None) -> dict[str, str]:
+    """The REST headers of a locked server (``Authorization: Bearer``), none without a token."""
+    return {"Authorization": f"Bearer {token}"} if token else {}
+
+
+def fused_blocks(base: str, mission: str, grid: BlockGrid, timeout_s: float = 10.0,
+                 token: str | None = None) -> set[int] | None:
     """Blocks of the field whose cells hold elevation in the fused map (None: no map or no answer)."""
     bbox = ",".join(f"{v:g}" for v in grid.field)
     try:
-        resp = httpx.get(f"{base}/api/v1/missions/{mission}/layers/elevation",
+        resp = httpx.get(f"{base}/api/v1/missions/{mission}/layers/elevation", headers=bearer(token),
                          params={"bbox": bbox, "stat": "n", "format": "json"}, timeout=timeout_s)
     except httpx.HTTPError:
         return None
@@ -77,11 +83,12 @@ def fused_blocks(base: str, mission: str, grid: BlockGrid, timeout_s: float = 10
     return grid.blocks_of_points(x0 + (cols + 0.5) * res, y0 + (rows + 0.5) * res)
 
 
-def server_coverage(base: str, mission: str, block_m: float, timeout_s: float = 5.0) -> dict[str, Any] | None:
+def server_coverage(base: str, mission: str, block_m: float, timeout_s: float = 5.0,
+                    token: str | None = None) -> dict[str, Any] | None:
     """The server's own ``/coverage`` answer (None where the route is missing or fails)."""
     try:
         resp = httpx.get(f"{base}/api/v1/missions/{mission}/coverage", params={"block_m": block_m},
-                         timeout=timeout_s)
+                         timeout=timeout_s, headers=bearer(token))
     except httpx.HTTPError:
         return None
     return resp.json() if resp.status_code == 200 else None
@@ -91,8 +98,9 @@ class CoveragePoller:
     """A thread reading the fused map's coverage every ``POLL_PERIOD_S`` wall seconds (with the wall time
     since the fleet started and the scouts' mission time as the server last heard it)."""
 
-    def __init__(self, base: str, mission: str, grid: BlockGrid, period_s: float = POLL_PERIOD_S) -> None:
-        self.base, self.mission, self.grid, self.period_s = base, mission, grid, period_s
+    def __init__(self, base: str, mission: str, grid: BlockGrid, period_s: float = POLL_PERIOD_S,
+                 token: str | None = None) -> None:
+        self.base, self.mission, self.grid, self.period_s, self.token = base, mission, grid, period_s, token
         self.samples: list[dict[str, Any]] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="coverage-poller", daemon=True)
@@ -110,7 +118,7 @@ class CoveragePoller:
     def _mission_time(self) -> float | None:
         try:
             resp = httpx.get(f"{self.base}/api/v1/missions/{self.mission}/agents", params={"trail_max": 0},
-                             timeout=5.0)
+                             timeout=5.0, headers=bearer(self.token))
             if resp.status_code != 200:
                 return None
             body = resp.json()
@@ -122,10 +130,10 @@ class CoveragePoller:
             return None
 
     def sample(self) -> dict[str, Any]:
-        blocks = fused_blocks(self.base, self.mission, self.grid)
+        blocks = fused_blocks(self.base, self.mission, self.grid, token=self.token)
         row: dict[str, Any] = {"wall_s": time.monotonic() - self._t0, "mission_t_s": self._mission_time(),
                                "fused": None if blocks is None else self.grid.fraction(blocks)}
-        answer = server_coverage(self.base, self.mission, self.grid.block_m)
+        answer = server_coverage(self.base, self.mission, self.grid.block_m, token=self.token)
         if answer is not None:
             row["server"] = answer
         self.samples.append(row)
@@ -163,19 +171,19 @@ def summarize(summaries: list[dict[str, Any]], grid: BlockGrid, duration_s: floa
 
 
 def run_explore(settings: SimSettings, terrain: Terrain, out: Path, connect: list[str],
-                server_url: str | None = None, progress: bool = True,
-                state_dir: Path | None = None) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+                server_url: str | None = None, progress: bool = True, state_dir: Path | None = None,
+                token: str | None = None) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """Run the exploring fleet; returns the scouts' summaries and the exploration figures (also written
-    to ``out/exploration.json`` with the pictures)."""
+    to ``out/exploration.json`` with the pictures). ``token``: the REST bearer of a locked server."""
     from sim_fleet.fleet.explore_plots import plot_coverage, plot_exploration
 
     grid = BlockGrid(settings.field_bbox, settings.block_m)
     jobs = explore_jobs(settings, terrain, out, connect, state_dir)
-    poller = CoveragePoller(server_url, settings.mission, grid) if server_url else None
+    poller = CoveragePoller(server_url, settings.mission, grid, token=token) if server_url else None
     if poller is not None:
         with poller:
             summaries = run_fleet(jobs, progress=progress)
-        final = fused_blocks(server_url, settings.mission, grid) if server_url else None
+        final = fused_blocks(server_url, settings.mission, grid, token=token) if server_url else None
     else:
         summaries = run_fleet(jobs, progress=progress)
         final = None
@@ -184,5 +192,5 @@ def run_explore(settings: SimSettings, terrain: Terrain, out: Path, connect: lis
                                    "command": "explore"})
     (out / "exploration.json").write_text(json.dumps(figures, indent=2))
     figures["pictures"] = [str(plot_coverage(figures, out / "coverage.png")),
-                           str(plot_exploration(out, figures, server_url, settings.mission))]
+                           str(plot_exploration(out, figures, server_url, settings.mission, token))]
     return summaries, figures

@@ -39,11 +39,12 @@ def plot_coverage(figures: dict[str, Any], out_png: Path) -> Path:
 
 
 def _elevation(out: Path, field: tuple[float, float, float, float], server_url: str | None,
-               mission: str) -> tuple[np.ndarray, tuple[float, float], float, str]:
+               mission: str, token: str | None) -> tuple[np.ndarray, tuple[float, float], float, str]:
     """The fused elevation over the field from the server, else the merged own grids of the run folder."""
     if server_url:
         try:
-            resp = httpx.get(f"{server_url}/api/v1/missions/{mission}/layers/elevation",
+            headers = {"Authorization": f"Bearer {token}"} if token else {}
+            resp = httpx.get(f"{server_url}/api/v1/missions/{mission}/layers/elevation", headers=headers,
                              params={"bbox": ",".join(f"{v:g}" for v in field), "format": "json"}, timeout=10.0)
             if resp.status_code == 200:
                 r = resp.json()
@@ -59,11 +60,12 @@ def _elevation(out: Path, field: tuple[float, float, float, float], server_url: 
     return raster.data, raster.origin, raster.res, "scouts' own grids"
 
 
-def plot_exploration(out: Path, figures: dict[str, Any], server_url: str | None, mission: str) -> Path:
+def plot_exploration(out: Path, figures: dict[str, Any], server_url: str | None, mission: str,
+                     token: str | None = None) -> Path:
     """``out/exploration.png``: elevation over the field, covered blocks outlined, the true tracks."""
     field = tuple(figures["field"])
     block = float(figures["block_m"])
-    data, (x0, y0), res, source = _elevation(out, field, server_url, mission)
+    data, (x0, y0), res, source = _elevation(out, field, server_url, mission, token)
     fig, ax = plt.subplots(figsize=(6.4, 6.0), constrained_layout=True)
     ax.set_facecolor("#2b2b2b")
     if data.size:
