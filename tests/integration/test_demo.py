@@ -139,7 +139,15 @@ def test_the_demo_is_paced_keeps_serving_and_stops_cleanly_on_ctrl_c(tmp_path: P
         with pytest.raises(httpx.HTTPError):
             httpx.get(f"{base}/api/v1/health", timeout=1.0)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+        if proc.poll() is None:  # a failed assertion: stop the demo and its server, leave nothing behind
+            left = _children(proc.pid)
+            proc.send_signal(signal.SIGINT)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            for pid in left:
+                if _alive(pid):
+                    os.kill(pid, signal.SIGKILL)
         log.close()

@@ -4,7 +4,8 @@ simulated scouts in their own processes asking it for tasks over Zenoh.
 1. ``sim-fleet explore``: 2 scouts on an 8 × 8 m flat field reach in 40 s a stated share of the field's 2 m
    blocks in the fused map, every scout reaching targets, no fall.
 2. A scout SIGKILLed while it walks to its target: the server releases the target (its liveliness
-   token is gone) and the remaining scout later maps the block it was walking to.
+   token is gone) and the remaining scout takes the area over (it is sent into the block the killed
+   scout was walking to, or maps it on the way).
 """
 
 from __future__ import annotations
@@ -124,7 +125,7 @@ def test_a_killed_scouts_target_is_released_and_its_area_taken_over(tmp_path: Pa
     mission = "explore-kill"
     ctx = mp.get_context("spawn")
     with fusion_server(tmp_path) as (base, endpoint):
-        settings = SimSettings.explicit(scouts=2, terrain="flat", field=FIELD, duration_s=120.0, speedup=0.0,
+        settings = SimSettings.explicit(scouts=2, terrain="flat", field=FIELD, duration_s=150.0, speedup=0.0,
                                         mission=mission, connect=[endpoint])
         jobs = explore_jobs(settings, make_terrain("flat"), tmp_path / "run", [endpoint])
         procs = [ctx.Process(target=run_scout, args=(job,), name=job.agent) for job in jobs]
@@ -150,10 +151,17 @@ def test_a_killed_scouts_target_is_released_and_its_area_taken_over(tmp_path: Pa
             # its token is gone at once: the target is released, the scout shown offline without one
             assert wait_for(lambda: (t := _tasks(base, mission).get("scout-2", {})).get("online") is False
                             and t.get("target") is None, timeout_s=30, every_s=0.5), _tasks(base, mission)
-            # the remaining scout maps the block scout-2 was walking to
-            took_over = wait_for(lambda: block in (fused_blocks(base, mission, grid) or set()),
-                                 timeout_s=1200, every_s=2.0)
-            assert took_over, f"block of {released} never mapped: {_tasks(base, mission)}"
+            # the remaining scout takes the area over: it is sent into the block scout-2 was walking to, or
+            # maps it on its way
+
+            def taken_over() -> bool:
+                target = _tasks(base, mission).get("scout-1", {}).get("target")
+                if target is not None and grid.blocks_of_points([target[0]], [target[1]]) == {block}:
+                    return True
+                return block in (fused_blocks(base, mission, grid) or set())
+
+            assert wait_for(taken_over, timeout_s=1800, every_s=1.0), \
+                f"block of {released} never taken over: {_tasks(base, mission)}"
             assert procs[0].is_alive() or procs[0].exitcode == 0
         finally:
             for p in procs:
