@@ -10,13 +10,14 @@ from __future__ import annotations
 
 import contextlib
 import math
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
 from agent.grid import LocalGrid
 from agent.task_client import TaskingNode
 from agent.tasking import TaskFollower
-from schemas.messages import ProprioFrames
+from schemas.messages import ProprioFrames, Task
 from sim_fleet.control.navigation import thin_path
 from sim_fleet.fleet.coverage import BlockGrid
 from sim_fleet.fleet.job import ScoutJob
@@ -71,6 +72,8 @@ class Explorer:
         """``(t_s, own-grid blocks, footprint blocks)`` so far, one sample per coverage period."""
         self._next_sample_s = 0.0
         self.fallen_estimate = False
+        self._asker = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"{job.agent}-task")
+        self._pending: Future[Task | None] | None = None
 
     @property
     def covered(self) -> bool:
@@ -88,18 +91,33 @@ class Explorer:
                                 fallen=self.fallen_estimate)
         if before == "en_route" and state == "abandoned":
             scout.set_route([])  # stop where it is until the next task
-        if self.node is not None and follower.due(t):
-            task = self.node.ask()
+        self._ask(t, xy)
+        contact = truth.contact_p
+        self.truth_blocks |= self.blocks.blocks_of_points(contact[..., 0], contact[..., 1])
+        if t >= self._next_sample_s:
+            self.sample(t)
+
+    def _ask(self, t: float, xy: tuple[float, float]) -> None:
+        """Ask for the task on a thread of its own (a slow or absent server must not stall the walk: a
+        query may wait ``ASK_TIMEOUT_S``), take the answer on the first batch after it arrives."""
+        if self.node is None:
+            return
+        follower, pending = self.follower, self._pending
+        if pending is not None and pending.done():
+            self._pending = None
+            task = pending.result()
             if task is None:
                 follower.no_answer(t)
             else:
                 path = follower.offer(task, t, xy)
                 if path is not None:
-                    scout.set_route(thin_path(path, WAYPOINT_SPACING_M) if path else [])
-        contact = truth.contact_p
-        self.truth_blocks |= self.blocks.blocks_of_points(contact[..., 0], contact[..., 1])
-        if t >= self._next_sample_s:
-            self.sample(t)
+                    self.scout.set_route(thin_path(path, WAYPOINT_SPACING_M) if path else [])
+        elif pending is None and follower.due(t):
+            self._pending = self._asker.submit(self.node.ask)
+
+    def close(self) -> None:
+        """Stop the query thread (a query under way is left to time out)."""
+        self._asker.shutdown(wait=False, cancel_futures=True)
 
     def sample(self, t_s: float) -> None:
         """Record the coverage now (called per period and once at the end)."""

@@ -101,6 +101,8 @@ class ScoutRunner:
                  tb: TracebackType | None) -> None:
         if self._recorder is not None:
             self._recorder.close()
+        if self.explorer is not None:
+            self.explorer.close()
         if self._node is not None:
             self._node.close()
 
