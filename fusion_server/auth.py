@@ -8,7 +8,7 @@ no route of the app is missing from the table and that docs/security.md shows th
 
 The decision (:func:`decide`), given the security file of ``--auth`` (``app.state.auth``):
 
-- no security file: every route is open (the server then listens on loopback only);
+- no security file: every route is open (the defaults listen on loopback only; beyond it, the CLI warns);
 - ``open`` routes never ask for a token;
 - a presented token that is unknown is a 401, even where none is needed (a client with a wrong or
   revoked token learns it at once rather than seeing partial data);

@@ -12,6 +12,7 @@ instead of after Zenoh and the store are already open.
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import logging
 import signal
 import socket
@@ -128,7 +129,34 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"fusion-server: {err}", file=sys.stderr)
         return EXIT_USAGE
     logging.basicConfig(level=settings.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    warn_if_open_beyond_loopback(settings)
     return serve(settings)
+
+
+def _is_loopback(host: str) -> bool:
+    host = host.strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def warn_if_open_beyond_loopback(settings: FusionSettings) -> bool:
+    """Without ``--auth`` nothing is authenticated: say so loudly when the server listens beyond loopback
+    (the defaults do not; a compose file or an operator may). Returns whether it warned."""
+    if settings.auth is not None:
+        return False
+    hosts = [settings.http_host_port[0]]
+    if settings.zenoh_mode != "client":
+        hosts += [endpoint.split("/", 1)[-1].rsplit(":", 1)[0] for endpoint in settings.listen]
+    exposed = sorted({h for h in hosts if not _is_loopback(h)})
+    if exposed:
+        logging.getLogger("fusion_server").warning(
+            "no --auth: every route and key is open to anyone who reaches %s (docs/security.md)",
+            ", ".join(exposed))
+    return bool(exposed)
 
 
 if __name__ == "__main__":

@@ -21,7 +21,7 @@ resync queries, ``fused/updates`` and the ``applied`` replies never reach the sc
 The embedded router applies this to every remote session; the server's own in-process session is no
 remote subject. When the server joins external routers, ``python -m fusion_server.zenoh_acl`` writes
 the equivalent zenohd config: the same scout policies, the server's user (its subscriptions,
-queryables and queries) and router users for router-to-router links (docs/security-zenoh.md).
+queryables and queries) and router users for router-to-router links (docs/security.md "Zenoh").
 """
 
 from __future__ import annotations

@@ -71,7 +71,7 @@ def open_session(settings: FusionSettings) -> zenoh.Session:
     if settings.connect:
         log.warning("--auth on a router that also dials %d router(s): its default-deny policy has no subject "
                     "for them (a password identifies only the dialer), so what they send is refused; run the "
-                    "server as their client instead (docs/security-zenoh.md)", len(settings.connect))
+                    "server as their client instead (docs/security.md, 'Zenoh')", len(settings.connect))
     with embedded_router_auth(settings.auth, settings.zenoh_user) as router_auth:
         return zenoh.open(session_config(settings, router_auth))
 

@@ -4,7 +4,7 @@
 scouting is off whenever endpoints are explicit: scouts and servers find each other through the
 endpoints they are given, never by chance on the LAN (and multicast does not cross Docker bridges).
 
-Security (docs/design.md "Security", docs/security-zenoh.md): every program shares the options of
+Security (docs/design.md "Security", docs/security.md "Zenoh"): every program shares the options of
 :class:`ZenohSecurity` (``--zenoh-user``, ``--zenoh-password-file``, ``--tls-cert``, ``--tls-key``,
 ``--tls-ca``, ``--tls-mtls``), and :func:`security_config` turns them into Zenoh's
 ``transport/auth/usrpwd`` and ``transport/link/tls`` sections. A router adds its users' dictionary file

@@ -6,7 +6,7 @@ runs the exploring team (``sim_fleet.fleet.explore``: one process per scout, pac
 built (the paper's Table I from the fused map), and keeps serving the dashboard until Ctrl-C
 (``--exit-when-done``: stop after the table). Ctrl-C at any point stops the scouts and the server.
 
-``--secure`` locks the run (docs/security-zenoh.md): a per-run ``auth.toml`` (random passwords, one
+``--secure`` locks the run (docs/security.md "Zenoh"): a per-run ``auth.toml`` (random passwords, one
 Zenoh user per scout, an admin REST token) and the scouts' ``zenoh-passwords`` file are written into the
 run folder, readable by their owner only; the server starts with ``--auth`` (password authentication
 and the default-deny policy on its router) and the scouts authenticate with their agent names. No secret

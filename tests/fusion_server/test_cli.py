@@ -14,7 +14,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from fusion_server.cli import build_parser, main, settings_from_args
+from fusion_server.cli import build_parser, main, settings_from_args, warn_if_open_beyond_loopback
 from fusion_server.settings import FusionSettings, load_settings
 from schemas.settings_cli import env_names, field_paths, flag_name
 
@@ -181,3 +181,18 @@ def test_a_bad_value_from_the_environment_exits_2_naming_the_field(no_env: pytes
     no_env.setenv("SCOUTMAP_RESYNC_WORKERS", "99")
     assert main([]) == 2
     assert "fusion-server: resync_workers" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("http", "listen", "auth", "warns"), [
+    ("127.0.0.1:8000", ["tcp/127.0.0.1:7447"], None, False),
+    ("localhost:8000", ["tcp/[::1]:7447"], None, False),
+    ("0.0.0.0:8000", ["tcp/127.0.0.1:7447"], None, True),
+    ("127.0.0.1:8000", ["tcp/10.0.0.5:7447"], None, True),
+    ("0.0.0.0:8000", ["tcp/0.0.0.0:7447"], "auth.toml", False),
+])
+def test_an_open_server_beyond_loopback_is_warned_about(http: str, listen: list[str], auth: str | None,
+                                                        warns: bool, caplog: pytest.LogCaptureFixture) -> None:
+    settings = FusionSettings(http=http, listen=listen, auth=auth)
+    with caplog.at_level("WARNING"):
+        assert warn_if_open_beyond_loopback(settings) is warns
+    assert ("no --auth" in caplog.text) is warns

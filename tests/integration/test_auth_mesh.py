@@ -137,6 +137,10 @@ def observe(grid: LocalGrid, rng: np.random.Generator, n: int = 25) -> None:
     grid.add_slip(x, y, rng.integers(0, 3, n), rng.integers(0, 2, n), 1.0)
 
 
+PARTITION_S = 30.0
+"""How long the core router stays down (the fault matrix's router partition)."""
+
+
 def publish(nodes: list[AgentNode], grids: list[LocalGrid], rng: np.random.Generator, rounds: int) -> None:
     for _ in range(rounds):
         for node, grid in zip(nodes, grids, strict=True):
@@ -167,7 +171,10 @@ def test_a_locked_mesh_carries_the_protocol_through_a_core_restart(mesh: LockedM
         publish(nodes, grids, rng, rounds=5)
         assert wait_for(lambda: service.registry.counters["deltas_applied"] > 0, 15.0)
         mesh.core.stop()  # the partition: the server loses its router, the edge its link
-        publish(nodes, grids, rng, rounds=5)  # these reach nobody
+        cut_at = time.monotonic()
+        while time.monotonic() - cut_at < PARTITION_S:  # the scouts keep mapping; this reaches nobody
+            publish(nodes, grids, rng, rounds=1)
+            time.sleep(1.0)
         mesh.core.start()
         assert wait_for(lambda: all(service.registry.is_online(MISSION, a) for a in AGENTS), 30.0)
         publish(nodes, grids, rng, rounds=2)
