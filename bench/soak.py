@@ -3,10 +3,10 @@ memory or file-descriptor count grow once warmed up? (Not a test: run it by hand
 docs/PERFORMANCE.md "Soak".)
 
 - The server is the real program (``python -m fusion_server.cli``) in its own process, run with
-  ``--auth`` (a temporary security file with a ``read`` token: the REST traffic crosses the role check)
-  unless ``--no-auth``. The scouts join its Zenoh router without credentials: once the Zenoh side
-  authenticates scouts, run with ``--no-auth`` (or give each scout its own session and password).
-- The scouts are one spawned process with one Zenoh client session, speaking the wire protocol as
+  ``--auth`` (a temporary security file with a ``read`` token and one Zenoh user per scout: the REST
+  traffic crosses the role check, each scout's session authenticates and is held to its own keys by the
+  router's access-control policy) unless ``--no-auth``.
+- The scouts are one spawned process (one Zenoh client session each when locked), speaking the wire protocol as
   ``scout-agent`` does: each of the ``--agents`` scouts walks a circle inside its own 2 × 2 tiles
   (neighbouring scouts share a row of tiles, so tiles are merged from several agents), puts a
   ``TileDelta`` of the cells it crossed every ``--period-s`` (seq 1, 2, ... per tile) and an
@@ -54,7 +54,7 @@ from schemas import codec, keys
 from schemas.geometry import TILE_CELLS, cell_of_position, flat_index, tile_of_cell
 from schemas.limits import STATS_LAYERS
 from schemas.messages import AgentStatus, Pose, SlipLayer, StatsLayer, TileDelta, Twist
-from schemas.zenoh_config import zenoh_config_json
+from schemas.zenoh_config import Credentials, zenoh_config_json
 
 MISSION = "soak"
 RES_M = 0.25
@@ -90,17 +90,30 @@ def delta_of(agent: int, epoch: int, tile: tuple[int, int], seq: int, t_s: float
         layers[name] = StatsLayer(k=k, n=np.ones(k.size, "<u4"), mean=mean.astype("<f8"),
                                   m2=np.zeros(k.size, "<f8"), min=mean.astype("<f4"), max=mean.astype("<f4"))
     slip = SlipLayer(k=k, footholds=np.ones(k.size, "<u4"), events=(rng.random(k.size) < 0.05).astype("<u4"))
-    return TileDelta(mission=MISSION, agent=f"scout-{agent:02d}", epoch=epoch, tile=tile, res=RES_M, seq=seq,
+    return TileDelta(mission=MISSION, agent=scout_name(agent), epoch=epoch, tile=tile, res=RES_M, seq=seq,
                      t=t_s, layers=layers, slip=slip)
 
 
-def scouts_main(endpoint: str, agents: int, period_s: float, stop: Any, sent: Any) -> None:
-    """Every ``period_s``: each scout's delta of the cells it crossed since the last one, and its status."""
+def scout_name(index: int) -> str:
+    return f"scout-{index:02d}"
+
+
+def scouts_main(endpoint: str, agents: int, period_s: float, stop: Any, sent: Any,
+                passwords: dict[str, str] | None = None) -> None:
+    """Every ``period_s``: each scout's delta of the cells it crossed since the last one, and its status.
+    With ``passwords`` (a locked server) each scout has its own authenticated session."""
     rng = np.random.default_rng(7)
     epochs = [time.time_ns() + i for i in range(agents)]
     seqs: dict[tuple[int, tuple[int, int]], int] = Counter()
-    conf = zenoh.Config.from_json5(zenoh_config_json("client", connect=[endpoint]))
-    with zenoh.open(conf) as session:
+
+    def config(index: int) -> zenoh.Config:
+        name = scout_name(index)
+        credentials = Credentials(name, passwords[name]) if passwords else None
+        return zenoh.Config.from_json5(zenoh_config_json("client", connect=[endpoint], credentials=credentials))
+
+    with contextlib.ExitStack() as stack:
+        sessions = [stack.enter_context(zenoh.open(config(a if passwords else 0)))
+                    for a in range(agents if passwords else 1)]
         t0 = time.monotonic()
         tick = 0
         while not stop.is_set():
@@ -118,14 +131,14 @@ def scouts_main(endpoint: str, agents: int, period_s: float, stop: Any, sent: An
                 for tile, cells in touched.items():
                     seqs[(a, tile)] += 1
                     d = delta_of(a, epochs[a], tile, seqs[(a, tile)], t_s, cells, rng)
-                    session.put(keys.delta(MISSION, d.agent, *tile), codec.encode(d))
+                    sessions[a % len(sessions)].put(keys.delta(MISSION, d.agent, *tile), codec.encode(d))
                     sent.value += 1
                 x, y, yaw = scout_position(a, t_s)
-                status = AgentStatus(mission=MISSION, agent=f"scout-{a:02d}", epoch=epochs[a], t=t_s, robot="laikago",
+                status = AgentStatus(mission=MISSION, agent=scout_name(a), epoch=epochs[a], t=t_s, robot="laikago",
                                      pose=Pose(p=(x, y, 0.4), q=(0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))),
                                      twist=Twist(v=(0.5 * math.cos(yaw), 0.5 * math.sin(yaw), 0.0), w=(0.0, 0.0, 0.0)),
                                      counters={"ticks": tick})
-                session.put(keys.status(MISSION, status.agent), codec.encode(status))
+                sessions[a % len(sessions)].put(keys.status(MISSION, status.agent), codec.encode(status))
             delay = t0 + tick * period_s - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
@@ -249,7 +262,10 @@ def run(agents: int, duration_s: float, warmup_s: float, sample_s: float, period
     zport, hport = free_port(), free_port()
     with tempfile.TemporaryDirectory(prefix="scoutmap-soak-") as tmp:
         auth = Path(tmp) / "auth.toml"
-        auth.write_text(f'[rest]\npublic_read = false\n[rest.tokens]\n"{token}" = "read"\n', encoding="utf-8")
+        passwords = {scout_name(a): secrets.token_urlsafe(16) for a in range(agents)}
+        users = "".join(f'"{name}" = "{pw}"\n' for name, pw in passwords.items())
+        auth.write_text(f'[zenoh.users]\n{users}[rest]\npublic_read = false\n[rest.tokens]\n"{token}" = "read"\n',
+                        encoding="utf-8")
         auth.chmod(0o600)
         server = subprocess.Popen(
             [sys.executable, "-m", "fusion_server.cli", "--listen", f"tcp/127.0.0.1:{zport}",
@@ -259,7 +275,8 @@ def run(agents: int, duration_s: float, warmup_s: float, sample_s: float, period
         stop_scouts = mp.get_context("spawn").Event()
         sent = mp.get_context("spawn").Value("q", 0)
         scouts = mp.get_context("spawn").Process(
-            target=scouts_main, args=(f"tcp/127.0.0.1:{zport}", agents, period_s, stop_scouts, sent), daemon=True)
+            target=scouts_main, args=(f"tcp/127.0.0.1:{zport}", agents, period_s, stop_scouts, sent,
+                                     passwords if locked else None), daemon=True)
         stop = threading.Event()
         reader = Reader(base, token, stop)
         threads = [threading.Thread(target=reader.rest, daemon=True), threading.Thread(target=reader.live, daemon=True)]
