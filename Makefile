@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean zenohd
+.PHONY: demo test lint bench clean zenohd experiments-quick
 
 $(STAMP): pyproject.toml setup.py
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -26,6 +26,9 @@ bench: $(STAMP)
 	$(BIN)/python bench/agent_frames.py
 	$(BIN)/python bench/ingest.py
 	$(BIN)/sim-fleet bench --quick
+
+experiments-quick: $(STAMP)  ## the paper's experiments at CI size (docs/RESULTS.md has the full ones)
+	$(BIN)/sim-fleet experiment all --quick --out runs/experiments-quick
 
 zenohd:  ## the real Zenoh router, built once into ~/.cache/scoutmap (deploy/zenohd.py)
 	$(PY) -m deploy.zenohd build

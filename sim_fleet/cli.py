@@ -1,4 +1,5 @@
-"""``sim-fleet``: simulated scouts (``run``), the acceptance benchmarks (``bench``), the demo (``demo``)."""
+"""``sim-fleet``: simulated scouts (``run``), the acceptance benchmarks (``bench``), the demo (``demo``),
+the paper's experiments (``experiment``)."""
 
 from __future__ import annotations
 
@@ -53,7 +54,47 @@ def build_parser() -> argparse.ArgumentParser:
     add_settings_arguments(demo, SimSettings, FLAGS, exclude=NOT_FOR["demo"])
     demo.add_argument("--keep-serving", action="store_true", help="keep the server up after the scouts finish")
     demo.add_argument("--out", type=Path, help="output folder (default runs/demo-<time>)")
+    add_experiment_parser(sub)
     return parser
+
+
+def add_experiment_parser(sub: Any) -> None:
+    """``sim-fleet experiment NAME [--quick] [--seeds N] [--jobs N] [--state-estimate ekf|truth] --out DIR``."""
+    from sim_fleet.experiments.registry import CHOICES
+
+    exp = sub.add_parser("experiment", help="run one of the paper's experiments (or all), resumable")
+    exp.add_argument("name", choices=CHOICES, help="ramps | slopes | lunar-routes | drift | transfer | all")
+    exp.add_argument("--quick", action="store_true", help="the same design at CI size (minutes)")
+    exp.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)  # the test suite's size
+    exp.add_argument("--seeds", type=int, help="terrain seeds, or runs per angle (default: the design's)")
+    exp.add_argument("--jobs", type=int, default=2, help="scout processes at once (default 2)")
+    exp.add_argument("--state-estimate", choices=STATE_ESTIMATES,
+                     default=SimSettings.model_fields["state_estimate"].default,
+                     help="base state of every scout (default: the onboard estimator)")
+    exp.add_argument("--no-progress", action="store_true", help="no progress bars")
+    exp.add_argument("--report-only", action="store_true",
+                     help="run nothing: the results and report of the runs already in DIR")
+    exp.add_argument("--out", type=Path, required=True, help="output folder (runs already in it are reused)")
+
+
+def cmd_experiment(args: argparse.Namespace) -> int:
+    """Run the experiment; exit 1 when a run failed (its error is printed, the others are reported)."""
+    from sim_fleet.experiments.options import ExperimentOptions, Size
+    from sim_fleet.experiments.registry import run_experiment
+
+    size: Size = "tiny" if args.tiny else ("quick" if args.quick else "full")
+    opts = ExperimentOptions(out=args.out, size=size, seeds=args.seeds, jobs=args.jobs,
+                             state_estimate=args.state_estimate, progress=not args.no_progress,
+                             run_missing=not args.report_only)
+    done = run_experiment(args.name, opts)
+    failed = {name: doc["failed_runs"] for name, doc in done.items() if doc["failed_runs"] and not args.report_only}
+    for name, doc in done.items():
+        where = opts.out if args.name != "all" else opts.out / name
+        print(f"{name}: {len(doc['runs'])} runs ({len(doc['ran_now'])} now, {len(doc['resumed'])} resumed), "
+              f"report {where / 'report.md'}")
+    if failed:
+        print(f"failed runs: {failed}", file=sys.stderr)
+    return 1 if failed else 0
 
 
 def _settings(args: argparse.Namespace) -> SimSettings:
@@ -131,7 +172,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    handler = {"run": cmd_run, "bench": cmd_bench, "demo": cmd_demo}[args.command]
+    handler = {"run": cmd_run, "bench": cmd_bench, "demo": cmd_demo, "experiment": cmd_experiment}[args.command]
     from agent.errors import AgentError
     from schemas.settings import SettingsFileError
 
