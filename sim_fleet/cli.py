@@ -72,6 +72,8 @@ def add_experiment_parser(sub: Any) -> None:
                      default=SimSettings.model_fields["state_estimate"].default,
                      help="base state of every scout (default: the onboard estimator)")
     exp.add_argument("--no-progress", action="store_true", help="no progress bars")
+    exp.add_argument("--mapping-dir", type=Path,
+                     help="transfer: the team's map from this sim-fleet explore (or run) folder, not fixed routes")
     exp.add_argument("--report-only", action="store_true",
                      help="run nothing: the results and report of the runs already in DIR")
     exp.add_argument("--out", type=Path, required=True, help="output folder (runs already in it are reused)")
@@ -85,7 +87,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     size: Size = "tiny" if args.tiny else ("quick" if args.quick else "full")
     opts = ExperimentOptions(out=args.out, size=size, seeds=args.seeds, jobs=args.jobs,
                              state_estimate=args.state_estimate, progress=not args.no_progress,
-                             run_missing=not args.report_only)
+                             run_missing=not args.report_only, mapping_dir=args.mapping_dir)
     done = run_experiment(args.name, opts)
     failed = {name: doc["failed_runs"] for name, doc in done.items() if doc["failed_runs"] and not args.report_only}
     for name, doc in done.items():

@@ -29,6 +29,9 @@ class ExperimentOptions:
     state_estimate: StateEstimate = "ekf"
     """The base state of every scout: the onboard estimator (default) or the simulator's truth."""
     progress: bool = True
+    mapping_dir: Path | None = None
+    """transfer: take the team's map from this run folder (``sim-fleet explore --out``) instead of
+    mapping by fixed routes."""
     run_missing: bool = True
     """False: run nothing, report the runs already finished (``--report-only``)."""
 

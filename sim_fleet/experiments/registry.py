@@ -35,7 +35,7 @@ def run_experiment(name: str, opts: ExperimentOptions) -> dict[str, dict[str, An
     for each in EXPERIMENTS:
         sub = ExperimentOptions(out=Path(opts.out) / each, size=opts.size, seeds=opts.seeds, jobs=opts.jobs,
                                 state_estimate=opts.state_estimate, progress=opts.progress,
-                                run_missing=opts.run_missing)
+                                run_missing=opts.run_missing, mapping_dir=opts.mapping_dir)
         sub.out.mkdir(parents=True, exist_ok=True)
         done[each] = runner(each)(sub)
     return done

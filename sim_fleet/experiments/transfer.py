@@ -1,6 +1,7 @@
 """``transfer``: does a team's fused map predict what a fresh scout then experiences on a route?
 
-1. Mapping: a team maps the ground of the candidate routes by **fixed routes** (not by exploration: see
+1. Mapping: a team maps the ground of the candidate routes by **fixed routes** (or, with
+   ``--mapping-dir DIR``, the team is that of an exploration folder, ``sim-fleet explore --out DIR``; see
    docs/RESULTS.md): one scout per candidate walks a lane offset :data:`LANE_OFFSET_M` to the side of it,
    so no mapping scout treads the fresh scouts' footholds. Their grids are merged exactly
    (``merge_grids``, the fusion server's merge): the fused map.
@@ -19,8 +20,10 @@ where the predicted best route was the experienced best).
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import matplotlib
@@ -29,7 +32,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from agent.grid import merge_grids
+from agent.grid import LocalGrid, merge_grids
 from sim_fleet.experiments import lunar_routes
 from sim_fleet.experiments.cells import Cells, grid_cells, merged_bbox, route_length, route_position
 from sim_fleet.experiments.options import ExperimentOptions, scout_job
@@ -48,6 +51,8 @@ METRICS = (("cot", "CoT", True), ("slip_rate", "slip rate", True), ("giim", "GII
            ("giam", "GIAM (m/s²)", False))
 """(key, label, lower is better)."""
 MAPPING = "fixed-routes"
+EXPLORED = "explored"
+"""``--mapping-dir DIR``: the team's grids are those of an exploration folder (``sim-fleet explore``)."""
 
 
 @dataclass(frozen=True)
@@ -85,9 +90,11 @@ def mapping_id(seed: int, route: str) -> str:
     return f"map{seed}-{route}"
 
 
-def plan(opts: ExperimentOptions, design: Design) -> list[RunSpec]:
+def plan(opts: ExperimentOptions, design: Design, with_mapping: bool = True) -> list[RunSpec]:
+    """The fresh scouts' runs (lunar-routes' specs) and, unless the team's grids come from elsewhere,
+    the mapping lanes."""
     specs = lunar_routes.plan(opts, design.fresh())
-    for seed in design.terrain_seeds:
+    for seed in design.terrain_seeds if with_mapping else ():
         terrain = make_terrain(f"lunar:{seed}")
         for i, route in enumerate(design.routes):
             lane = offset_route(terrain.route(route), LANE_OFFSET_M)
@@ -118,13 +125,32 @@ def corridor_values(cells: Cells, route: list[tuple[float, float]]) -> dict[str,
             "slip_rate": part.slip_rate(), "cells": float(part.x_m.size)}
 
 
-def analyse_seed(seed: int, design: Design, records: dict[str, RunRecord]) -> dict[str, Any]:
+def team_grids(seed: int, design: Design, records: dict[str, RunRecord]) -> list[LocalGrid]:
+    """The mapping lanes' own grids of one seed."""
+    return [records[mapping_id(seed, r)].grid() for r in design.routes if mapping_id(seed, r) in records]
+
+
+def mapping_folder(folder: Path) -> tuple[int, list[LocalGrid]]:
+    """A team's grids from a run folder (``sim-fleet explore --out DIR`` or ``sim-fleet run --out DIR``:
+    ``DIR/<agent>/grid.npz``) and the lunar seed of its terrain (``DIR/run_summary.json``)."""
+    summary = Path(folder) / "run_summary.json"
+    if not summary.exists():
+        raise ValueError(f"--mapping-dir {folder}: no run_summary.json (not a sim-fleet run or explore folder)")
+    terrain = str(json.loads(summary.read_text()).get("terrain", ""))
+    name, _, arg = terrain.partition(":")
+    if name != "lunar" or not arg.isdigit():
+        raise ValueError(f"--mapping-dir {folder}: terrain {terrain!r} is not lunar:<seed>")
+    grids = [LocalGrid.load(p) for p in sorted(Path(folder).glob("*/grid.npz"))]
+    if not grids:
+        raise ValueError(f"--mapping-dir {folder}: no */grid.npz")
+    return int(arg), grids
+
+
+def analyse_seed(seed: int, design: Design, records: dict[str, RunRecord], grids: list[LocalGrid]) -> dict[str, Any]:
     terrain = make_terrain(f"lunar:{seed}")
-    team = [records[mapping_id(seed, r)] for r in design.routes if mapping_id(seed, r) in records]
-    grids = [rec.grid() for rec in team]
     box = merged_bbox(grids)
     if box is None:
-        return {"mapping_runs": len(team), "routes": {}}
+        return {"mapping_runs": len(grids), "routes": {}}
     fused = grid_cells(merge_grids(grids), res_m=grids[0].res_m, bbox=box)
     routes = {}
     for route in design.routes:
@@ -138,13 +164,20 @@ def analyse_seed(seed: int, design: Design, records: dict[str, RunRecord]) -> di
             "pieces_predicted": piece_values(fused, points, design.segment_m),
             "pieces_experienced": piece_values(own, points, design.segment_m),
             "fresh_distance_m": fresh.summary["distance_m"], "fresh_fell": fresh.summary["fell"]}
-    return {"mapping_runs": len(team), "fused_cells": int(fused.x_m.size), "routes": routes}
+    return {"mapping_runs": len(grids), "fused_cells": int(fused.x_m.size), "routes": routes}
 
 
 def run(opts: ExperimentOptions, design: Design | None = None) -> dict[str, Any]:
     design = design or Design.for_options(opts)
-    outcome = run_all(plan(opts, design), opts, NAME)
-    seeds = {str(s): analyse_seed(s, design, outcome.records) for s in design.terrain_seeds}
+    mapping = MAPPING
+    if opts.mapping_dir is not None:  # the team's map from an exploration (or any run) folder
+        seed, explored = mapping_folder(opts.mapping_dir)
+        design = Design((seed,), design.routes, design.duration_s, design.segment_m)
+        mapping = f"{EXPLORED} ({opts.mapping_dir})"
+    outcome = run_all(plan(opts, design, with_mapping=opts.mapping_dir is None), opts, NAME)
+    seeds = {str(s): analyse_seed(s, design, outcome.records,
+                                  explored if opts.mapping_dir is not None else team_grids(s, design, outcome.records))
+             for s in design.terrain_seeds}
     corr, agreement = {}, {}
     for key, _, lower_better in METRICS:
         pred, exp = [], []
@@ -163,9 +196,9 @@ def run(opts: ExperimentOptions, design: Design | None = None) -> dict[str, Any]
         corr[key] = correlation(pred, exp)
         agreement[key] = {"kendall_tau": summarize(taus), "best_route_agrees": summarize(best_same),
                           "seeds": len(taus)}
-    results = {"design": design.__dict__, "mapping": MAPPING, "lane_offset_m": LANE_OFFSET_M,
+    results = {"design": design.__dict__, "mapping": mapping, "lane_offset_m": LANE_OFFSET_M,
                "corridor_m": CORRIDOR_M, "seeds": seeds, "correlation": corr, "rank_agreement": agreement}
-    return write_outputs(NAME, opts, outcome, results, _report(opts, design, seeds, corr, agreement))
+    return write_outputs(NAME, opts, outcome, results, _report(opts, design, seeds, corr, agreement, mapping))
 
 
 def _plot(opts: ExperimentOptions, seeds: dict[str, Any]) -> Any:
@@ -189,12 +222,13 @@ def _plot(opts: ExperimentOptions, seeds: dict[str, Any]) -> Any:
 
 
 def _report(opts: ExperimentOptions, design: Design, seeds: dict[str, Any], corr: dict[str, Any],
-            agreement: dict[str, Any]) -> Report:
+            agreement: dict[str, Any], mapping: str) -> Report:
     rep = Report(f"transfer: the fused map against fresh scouts ({opts.size}, state estimate {opts.state_estimate})")
-    rep.para(f"Mapping by {MAPPING}: one scout per candidate on a lane {LANE_OFFSET_M:g} m to its left; fresh "
-             f"scouts walk {', '.join(design.routes)} on lunar seeds {', '.join(map(str, design.terrain_seeds))}; "
-             f"pieces of {design.segment_m:g} m, corridor {CORRIDOR_M:g} m. The exploration variant (a team "
-             "mapping by `sim-fleet explore`) is not run here.")
+    how = (f"fixed routes (one scout per candidate on a lane {LANE_OFFSET_M:g} m to its left)"
+           if mapping == MAPPING else mapping)
+    rep.para(f"Mapping by {how}; fresh scouts walk {', '.join(design.routes)} on lunar seeds "
+             f"{', '.join(map(str, design.terrain_seeds))}; pieces of {design.segment_m:g} m, corridor "
+             f"{CORRIDOR_M:g} m.")
     rep.heading("Predicted against experienced, per piece of route")
     rep.table(["metric", "pieces", "Pearson r", "Spearman ρ", "Spearman p"],
               [[label, corr[k]["n"], fmt(corr[k]["pearson_r"]), fmt(corr[k]["spearman_rho"]),

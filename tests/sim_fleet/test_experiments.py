@@ -168,8 +168,8 @@ def test_a_routes_metrics_do_not_depend_on_the_other_scouts(exp_dir: Path, lunar
     design = lunar_routes.Design.for_options(opts)
     alone = lunar_routes.run(opts, lunar_routes.Design(design.terrain_seeds, ("direct",), design.duration_s))
     assert alone["ran_now"] == ["lunar0-direct"]
-    assert alone["results"]["per_run"]["lunar0-direct"]["policies"] == \
-        lunar_doc["results"]["per_run"]["lunar0-direct"]["policies"]
+    assert json.dumps(alone["results"]["per_run"]["lunar0-direct"]["policies"]) == \
+        json.dumps(lunar_doc["results"]["per_run"]["lunar0-direct"]["policies"])
 
 
 def test_drift(exp_dir: Path, drift_doc: dict[str, Any]) -> None:
@@ -193,6 +193,28 @@ def test_transfer_reuses_the_fresh_runs(exp_dir: Path, transfer_doc: dict[str, A
         assert len(r["pieces_predicted"]) == len(r["pieces_experienced"]) > 0
     for key, _, _ in transfer.METRICS:
         assert set(res["correlation"][key]) >= {"n", "pearson_r", "spearman_rho"}
+
+
+def test_transfer_takes_a_team_folder(exp_dir: Path, transfer_doc: dict[str, Any]) -> None:
+    """``--mapping-dir``: the team's grids from a run folder (the layout of ``sim-fleet explore``); the
+    same grids give the same predictions, and no mapping lane is run."""
+    team = exp_dir / "team"
+    for rid in ("map0-direct", "map0-via-a"):
+        (team / rid).mkdir(parents=True)
+        shutil.copy(exp_dir / "transfer" / RUNS_DIR / rid / "grid.npz", team / rid / "grid.npz")
+    (team / "run_summary.json").write_text(json.dumps({"terrain": "lunar:0", "scouts": []}))
+    out = exp_dir / "transfer-team"
+    shutil.copytree(exp_dir / "lunar" / RUNS_DIR, out / RUNS_DIR)
+    doc = transfer.run(ExperimentOptions(out=out, size="tiny", jobs=2, progress=False, mapping_dir=team))
+    assert doc["ran_now"] == []
+    assert doc["results"]["mapping"].startswith(transfer.EXPLORED)
+    ours, theirs = doc["results"]["seeds"]["0"], transfer_doc["results"]["seeds"]["0"]
+    assert ours["fused_cells"] == theirs["fused_cells"]
+    assert json.dumps(ours["routes"]["direct"]["pieces_predicted"]) == \
+        json.dumps(theirs["routes"]["direct"]["pieces_predicted"])  # NaN pieces alike too
+    (team / "run_summary.json").write_text(json.dumps({"terrain": "ramp:10"}))
+    with pytest.raises(ValueError, match="not lunar"):
+        transfer.run(ExperimentOptions(out=out, size="tiny", jobs=2, progress=False, mapping_dir=team))
 
 
 def test_offset_route_keeps_its_distance() -> None:
