@@ -29,7 +29,7 @@ from sim_fleet.experiments.cells import Cells, grid_cells, merged_bbox, route_po
 from sim_fleet.experiments.options import ExperimentOptions, scout_job
 from sim_fleet.experiments.output import Report, fmt, mean_ci, write_outputs
 from sim_fleet.experiments.runs import RunRecord, RunSpec, run_all
-from sim_fleet.experiments.stats import summarize
+from sim_fleet.experiments.stats import nanmean, summarize
 from sim_fleet.terrains.base import Terrain
 from sim_fleet.terrains.registry import make_terrain
 
@@ -104,7 +104,7 @@ def analyse_single(rec: RunRecord, terrain: Terrain, bin_m: float) -> dict[str, 
         bins.append({"s_lo_m": float(lo), "s_hi_m": float(hi), "cells": int(sel.sum()), "rmse_m": _rmse(err[sel])})
     d = rec.drift()
     est = rec.summary.get("estimation") or {}
-    return {"rmse_m": _rmse(err), "bias_m": float(np.nanmean(err)) if err.size else float("nan"),
+    return {"rmse_m": _rmse(err), "bias_m": float(nanmean(err)) if err.size else float("nan"),
             "cells": int(err.size), "bins": bins, "distance_m": rec.summary["distance_m"], "fell": rec.summary["fell"],
             "e_xy_final_m": est.get("e_xy_final_m"), "e_z_final_m": est.get("e_z_final_m"),
             "pose_drift": {"s_m": d["s_m"][::20].tolist(), "e_xy_m": d["e_xy_m"][::20].tolist(),

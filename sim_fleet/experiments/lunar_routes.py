@@ -34,6 +34,7 @@ from sim_fleet.evaluate import elevation_score
 from sim_fleet.experiments.cells import grid_cells
 from sim_fleet.experiments.options import ExperimentOptions, scout_job
 from sim_fleet.experiments.output import Report, fmt, mean_ci, write_outputs
+from sim_fleet.experiments.posture import posture_for, stand_margins
 from sim_fleet.experiments.runs import RunRecord, RunSpec, run_all
 from sim_fleet.experiments.stats import kendall_w, ranks_ascending, summarize
 from sim_fleet.plots import plot_layers, render_terrain_png
@@ -49,6 +50,8 @@ PAPER = {"slip_total": (21, 13, 15), "cot": (1.35, 1.12, 1.28), "giim": (0.59, 0
          "giam": (0.92, 0.71, 0.78)}
 """Table I, trajectories 1, 2, 3."""
 LUNAR_G = 1.62
+ROBOT = "laikago"
+"""The scouts' robot (``sim-fleet run``'s default), whose stand posture the consistency check uses."""
 MIN_GIIM_RAD = 0.02
 """Samples with a smaller margin are left out of GIAM / sin(GIIM) (the ratio is ill-conditioned there)."""
 
@@ -173,6 +176,7 @@ def run(opts: ExperimentOptions, design: Design | None = None) -> dict[str, Any]
 
 def _consistency(per_run: dict[str, Any]) -> dict[str, Any]:
     ours = [v["gia_samples"] for v in per_run.values() if v["gia_samples"]["samples"]]
+    stand = stand_margins(ROBOT, LUNAR_G)
     paper = {}
     for i in range(3):
         giim, giam = PAPER["giim"][i], PAPER["giam"][i]
@@ -182,11 +186,12 @@ def _consistency(per_run: dict[str, Any]) -> dict[str, Any]:
         paper[f"trajectory {i + 1}"] = {
             "giim_rad": giim, "giam_mps2": giam, "implied_a_mps2": giam / math.sin(giim),
             "giam_if_a_is_g": LUNAR_G * math.sin(giim), "giam_floor_any_spread": LUNAR_G * giim / (math.pi / 2),
-            "support_edge_over_com_height": math.tan(giim)}
+            "support_edge_over_com_height": math.tan(giim), "posture": posture_for(giim, stand)}
     return {"ours_per_run": {"median_implied_a_mps2": summarize([o["a_median_mps2"] for o in ours]),
                              "giim_mean_rad": summarize([o["giim_mean_rad"] for o in ours]),
                              "giam_mean_mps2": summarize([o["giam_mean_mps2"] for o in ours])},
-            "paper": paper, "lunar_g_mps2": LUNAR_G}
+            "mean_sin_over_sin_mean": summarize([o["mean_sin_giim"] / math.sin(o["giim_mean_rad"]) for o in ours]),
+            "stand": stand, "paper": paper, "lunar_g_mps2": LUNAR_G}
 
 
 def _plot_metrics(opts: ExperimentOptions, design: Design, table: dict[str, Any]) -> Any:
@@ -236,10 +241,16 @@ def _report(opts: ExperimentOptions, design: Design, records: dict[str, RunRecor
     rep.para(f"Ours: per sample GIAM / sin(GIIM) = |a_GIA|; median over samples, mean over runs: "
              f"{mean_ci(o['median_implied_a_mps2'])} m/s² (lunar g = {LUNAR_G}); run means GIIM "
              f"{mean_ci(o['giim_mean_rad'])} rad, GIAM {mean_ci(o['giam_mean_mps2'])} m/s².")
+    st = consistency["stand"]
+    rep.para(f"{st['robot']} standing, four feet down, level ground: CoM {st['com_height_m']:.3f} m above the "
+             f"contacts, nearest edge {st['half_width_m']:.3f} m to the side ({st['half_length_m']:.3f} m fore/aft): "
+             f"static GIIM {st['giim_rad']:.3f} rad = atan(d/h), GIAM {st['giam_mps2']:.3f} m/s² = g·sin GIIM. "
+             f"Samples: mean sin GIIM / sin mean GIIM = {mean_ci(consistency['mean_sin_over_sin_mean'])}.")
     rep.table(["paper", "GIIM", "GIAM", "GIAM/sin GIIM (m/s²)", "GIAM if |a| = g", "lowest GIAM any spread allows",
-               "edge distance / CoM height"],
+               "edge distance / CoM height", "CoM height at our width (m)", "half width at our height (m)"],
               [[k, v["giim_rad"], v["giam_mps2"], fmt(v["implied_a_mps2"]), fmt(v["giam_if_a_is_g"]),
-                fmt(v["giam_floor_any_spread"]), fmt(v["support_edge_over_com_height"])]
+                fmt(v["giam_floor_any_spread"]), fmt(v["support_edge_over_com_height"]),
+                fmt(v["posture"]["com_height_at_our_width_m"]), fmt(v["posture"]["half_width_at_our_height_m"])]
                for k, v in consistency["paper"].items()])
     rep.heading("Figures")
     rep.figure(_plot_metrics(opts, design, table), "Table I metrics per route, both policies, with the paper's")

@@ -23,7 +23,7 @@ from sim_fleet.experiments.cells import Cells, grid_cells
 from sim_fleet.experiments.options import ExperimentOptions, scout_job
 from sim_fleet.experiments.output import Report, claim, fmt, mean_sd, write_outputs
 from sim_fleet.experiments.runs import RunRecord, RunSpec, run_all
-from sim_fleet.experiments.stats import summarize, welch_greater
+from sim_fleet.experiments.stats import nanmean, summarize, welch_greater
 from sim_fleet.terrains.planar import RAMP_PLATFORM_M, RAMP_RUN_M
 from sim_fleet.terrains.registry import make_terrain
 
@@ -93,7 +93,7 @@ def _profile(cells: Cells) -> dict[str, list[float]]:
     prof: dict[str, list[float]] = {"x_m": xs.tolist()}
     for layer in LAYERS:
         v = cells.values[layer]
-        prof[layer] = [float(np.nanmean(v[cells.x_m == x])) if np.isfinite(v[cells.x_m == x]).any() else float("nan")
+        prof[layer] = [float(nanmean(v[cells.x_m == x])) if np.isfinite(v[cells.x_m == x]).any() else float("nan")
                        for x in xs]
     prof["slip_events"] = [float(np.nansum(cells.values["events"][cells.x_m == x])) for x in xs]
     return prof
@@ -134,7 +134,7 @@ def _claims(rids: list[str], per_run: dict[str, Any]) -> dict[str, Any]:
         return [per_run[r]["segments"][seg][metric] for r in rids]
 
     def greater(a: list[float], b: list[float]) -> dict[str, Any]:
-        ma, mb = np.nanmean(a) if a else np.nan, np.nanmean(b) if b else np.nan
+        ma, mb = nanmean(a) if a else np.nan, nanmean(b) if b else np.nan
         return {"holds": bool(ma > mb) if np.isfinite(ma) and np.isfinite(mb) else None,
                 "a_mean": float(ma), "b_mean": float(mb), "p_one_sided": welch_greater(a, b)}
 
@@ -144,7 +144,7 @@ def _claims(rids: list[str], per_run: dict[str, Any]) -> dict[str, Any]:
         "giim_ascent_above_descent": greater(vals("ascent", "giim"), vals("descent", "giim")),
         "giam_descent_above_ascent": greater(vals("descent", "giam"), vals("ascent", "giam")),
         "slip_rate_slopes_above_platform": greater(
-            [float(np.nanmean([a, d])) for a, d in zip(vals("ascent", "slip_rate"), vals("descent", "slip_rate"),
+            [float(nanmean([a, d])) for a, d in zip(vals("ascent", "slip_rate"), vals("descent", "slip_rate"),
                                                 strict=True)], vals("platform", "slip_rate")),
     }
 

@@ -24,7 +24,7 @@ from sim_fleet.experiments.cells import grid_cells
 from sim_fleet.experiments.options import ExperimentOptions, scout_job
 from sim_fleet.experiments.output import Report, claim, fmt, mean_sd, write_outputs
 from sim_fleet.experiments.runs import RunRecord, RunSpec, run_all
-from sim_fleet.experiments.stats import fit_minimum, polyfit, summarize, welch_greater
+from sim_fleet.experiments.stats import fit_minimum, nanmean, polyfit, summarize, welch_greater
 from sim_fleet.terrains.planar import RAMP_PLATFORM_M, RAMP_RUN_M
 
 NAME = "slopes"
@@ -123,8 +123,8 @@ def test_claims(per_run: dict[str, Any], fits: dict[str, Any], design: Design) -
     sides = {}
     for end in ends:
         v = _values(per_run, "cot", (end,))
-        sides[f"{end:g}"] = {"mean": float(np.nanmean(v)) if v else np.nan, "p_above_0": welch_greater(v, cot0)}
-    cot0_mean = float(np.nanmean(cot0)) if cot0 else np.nan
+        sides[f"{end:g}"] = {"mean": float(nanmean(v)) if v else np.nan, "p_above_0": welch_greater(v, cot0)}
+    cot0_mean = float(nanmean(cot0)) if cot0 else np.nan
     out["cot_ends_above_flat"] = {
         "text": f"CoT at {lo:g}° and {hi:g}° above CoT at 0°", "cot_0": cot0_mean, "ends": sides,
         "holds": _all_defined([s["mean"] > cot0_mean for s in sides.values()],
@@ -133,8 +133,8 @@ def test_claims(per_run: dict[str, Any], fits: dict[str, Any], design: Design) -
     for m in ("giim", "giam"):
         at0 = _values(per_run, m, (0.0,))
         at_end = _values(per_run, m, ends)
-        m0 = float(np.nanmean(at0)) if at0 else np.nan
-        me = float(np.nanmean(at_end)) if at_end else np.nan
+        m0 = float(nanmean(at0)) if at0 else np.nan
+        me = float(nanmean(at_end)) if at_end else np.nan
         margins[m] = {"at_0": m0, "at_ends": me, "p_below": welch_greater(at0, at_end),
                       "holds": bool(me < m0) if np.isfinite(m0) and np.isfinite(me) else None}
     out["margins_lower_at_large_slope"] = {
@@ -144,13 +144,13 @@ def test_claims(per_run: dict[str, Any], fits: dict[str, Any], design: Design) -
     for a in MODERATE_DEG:
         up, down = _values(per_run, "giim", (a,)), _values(per_run, "giim", (-a,))
         if up and down:
-            pairs[f"{a:g}"] = {"uphill": float(np.nanmean(up)), "downhill": float(np.nanmean(down)),
+            pairs[f"{a:g}"] = {"uphill": float(nanmean(up)), "downhill": float(nanmean(down)),
                                "p_up_above_down": welch_greater(up, down)}
     out["giim_uphill_above_downhill"] = {
         "text": "GIIM uphill above GIIM downhill at moderate slopes (5°, 10°)", "pairs": pairs,
         "holds": _all_defined([p["uphill"] > p["downhill"] for p in pairs.values()], [1.0] if pairs else [])}
     coef = fits["cot"].get("coefficients")
-    means = {a: float(np.nanmean(_values(per_run, "cot", (a,)))) for a in design.angles_deg
+    means = {a: float(nanmean(_values(per_run, "cot", (a,)))) for a in design.angles_deg
              if _values(per_run, "cot", (a,))}
     best_mean = min(means, key=lambda a: means[a] if np.isfinite(means[a]) else np.inf) if means else np.nan
     x_min = fit_minimum(coef, lo, hi) if coef else np.nan

@@ -66,8 +66,8 @@ def welch_greater(a: Sequence[float], b: Sequence[float]) -> float:
 
 def kendall_tau(a: Sequence[float], b: Sequence[float]) -> float:
     """Kendall's τ between two scorings of the same items (NaN for fewer than 2 items)."""
-    if len(a) < 2:
-        return math.nan
+    if len(a) < 2 or np.ptp(np.asarray(a, dtype=np.float64)) == 0 or np.ptp(np.asarray(b, dtype=np.float64)) == 0:
+        return math.nan  # a constant scoring ranks nothing
     return float(sps.kendalltau(a, b).statistic)
 
 
@@ -107,3 +107,10 @@ def ranks_ascending(values: Sequence[float]) -> list[int]:
     ranks = np.empty(len(arr), dtype=np.int64)
     ranks[order] = np.arange(1, len(arr) + 1)
     return ranks.tolist()
+
+
+def nanmean(values: Sequence[float] | np.ndarray) -> float:
+    """Mean of the finite values; NaN (and no warning) when there is none."""
+    arr = np.asarray(values, dtype=np.float64).ravel()
+    arr = arr[np.isfinite(arr)]
+    return float(arr.mean()) if arr.size else math.nan
