@@ -207,7 +207,7 @@ def _plot_segments(opts: ExperimentOptions, by_angle: dict[str, Any]) -> Any:
 def _report(opts: ExperimentOptions, design: Design, records: dict[str, RunRecord], per_run: dict[str, Any],
             by_angle: dict[str, Any]) -> Report:
     rep = Report(f"ramps (paper Fig. 3): {opts.size}, state estimate {opts.state_estimate}")
-    rep.para(f"{design.runs_per_angle} runs per angle at {', '.join(f'{a:g}°' for a in design.angles_deg)}, "
+    rep.para(f"Runs per angle: {design.runs_per_angle}, at {', '.join(f'{a:g}°' for a in design.angles_deg)}, "
              f"route {design.route}, {design.duration_s:g} s at most, fresh grid per run, {RES_M:g} m cells. "
              "Segment statistics: mean of the cells' means within 1 m of the route, then mean ± sd over runs.")
     rep.heading("Elevation RMSE against the truth")

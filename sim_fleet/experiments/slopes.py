@@ -196,7 +196,7 @@ def _plot(opts: ExperimentOptions, by_angle: dict[str, Any], fits: dict[str, Any
 def _report(opts: ExperimentOptions, design: Design, by_angle: dict[str, Any], fits: dict[str, Any],
             claims: dict[str, Any], per_run: dict[str, Any]) -> Report:
     rep = Report(f"slopes (paper Fig. 4): {opts.size}, state estimate {opts.state_estimate}")
-    rep.para(f"{design.runs_per_angle} runs per angle at {', '.join(f'{a:g}°' for a in design.angles_deg)}; "
+    rep.para(f"Runs per angle: {design.runs_per_angle}, at {', '.join(f'{a:g}°' for a in design.angles_deg)}; "
              "+ uphill, − downhill (the ramp walked the other way); metrics over the sloped cells.")
     rep.table(["slope", *[label for _, label in METRICS], "cells per run"],
               [[f"{a}°", *[mean_sd(v[m]) for m, _ in METRICS],
