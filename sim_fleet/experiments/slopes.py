@@ -90,11 +90,14 @@ def analyse_run(rec: RunRecord) -> dict[str, Any]:
 def run(opts: ExperimentOptions, design: Design | None = None) -> dict[str, Any]:
     design = design or Design.for_options(opts)
     outcome = run_all(plan(opts, design), opts, NAME)
-    per_run = {rid: analyse_run(rec) for rid, rec in outcome.records.items()}
+    every = {rid: {**analyse_run(rec), "fell": bool(rec.summary["fell"])} for rid, rec in outcome.records.items()}
+    # a scout that fell did not traverse the slope: its run is reported, not averaged
+    per_run = {rid: v for rid, v in every.items() if not v["fell"]}
     by_angle = {}
     for angle in design.angles_deg:
         rids = [r for r, v in per_run.items() if v["angle_deg"] == angle]
         by_angle[f"{angle:g}"] = {"runs": rids, "seeds": [outcome.records[r].spec.job.seed for r in rids],
+                                  "fell": [r for r, v in every.items() if v["angle_deg"] == angle and v["fell"]],
                                   **{m: summarize([per_run[r][m] for r in rids]) for m, _ in METRICS}}
     fits: dict[str, Any] = {}
     for m, _ in METRICS:
@@ -105,8 +108,10 @@ def run(opts: ExperimentOptions, design: Design | None = None) -> dict[str, Any]
         except ValueError as err:
             fits[m] = {"degree": FIT_DEGREE, "coefficients": None, "r2": None, "error": str(err)}
     claims = test_claims(per_run, fits, design)
-    results = {"design": design.__dict__, "per_run": per_run, "by_angle": by_angle, "fits": fits, "claims": claims}
-    return write_outputs(NAME, opts, outcome, results, _report(opts, design, by_angle, fits, claims, per_run))
+    results = {"design": design.__dict__, "per_run": every, "by_angle": by_angle, "fits": fits, "claims": claims,
+               "excluded_fallen": sorted(set(every) - set(per_run))}
+    return write_outputs(NAME, opts, outcome, results, _report(opts, design, by_angle, fits, claims, per_run,
+                                                               {r: v for r, v in every.items() if v["fell"]}))
 
 
 def _values(per_run: dict[str, Any], metric: str, angles: tuple[float, ...]) -> list[float]:
@@ -194,13 +199,16 @@ def _plot(opts: ExperimentOptions, by_angle: dict[str, Any], fits: dict[str, Any
 
 
 def _report(opts: ExperimentOptions, design: Design, by_angle: dict[str, Any], fits: dict[str, Any],
-            claims: dict[str, Any], per_run: dict[str, Any]) -> Report:
+            claims: dict[str, Any], per_run: dict[str, Any], fallen: dict[str, Any]) -> Report:
     rep = Report(f"slopes (paper Fig. 4): {opts.size}, state estimate {opts.state_estimate}")
     rep.para(f"Runs per angle: {design.runs_per_angle}, at {', '.join(f'{a:g}°' for a in design.angles_deg)}; "
              "+ uphill, − downhill (the ramp walked the other way); metrics over the sloped cells.")
-    rep.table(["slope", *[label for _, label in METRICS], "cells per run"],
+    rep.para("Runs whose scout fell are left out of the means, fits and claims (they did not traverse the "
+             "slope) and listed in the last column with their values.")
+    rep.table(["slope", *[label for _, label in METRICS], "cells per run", "fell (excluded)"],
               [[f"{a}°", *[mean_sd(v[m]) for m, _ in METRICS],
-                fmt(float(np.mean([per_run[r]["cells"] for r in v["runs"]])) if v["runs"] else float("nan"))]
+                fmt(float(np.mean([per_run[r]["cells"] for r in v["runs"]])) if v["runs"] else float("nan")),
+                "; ".join(f"{r}: CoT {fmt(fallen[r]['cot'])}, GIIM {fmt(fallen[r]['giim'])}" for r in v["fell"]) or "-"]
                for a, v in by_angle.items()])
     rep.heading("Fourth-degree fits")
     rep.table(["metric", "coefficients (highest power first)", "R²", "points"],

@@ -138,7 +138,7 @@ def test_slopes(exp_dir: Path, slopes_doc: dict[str, Any]) -> None:
     for m, _ in slopes.METRICS:
         fit = res["fits"][m]
         assert len(fit["coefficients"]) == slopes.FIT_DEGREE + 1, m
-        assert fit["n"] == len(res["per_run"])
+        assert fit["n"] == len(res["per_run"]) - len(res["excluded_fallen"])
     for run in res["per_run"].values():
         assert run["cells"] > 0 and math.isfinite(run["cot"]) and run["giim"] > 0, run
     for c in res["claims"].values():
