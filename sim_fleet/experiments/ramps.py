@@ -115,12 +115,15 @@ def run(opts: ExperimentOptions, design: Design | None = None) -> dict[str, Any]
     per_run = {rid: analyse_run(rec) for rid, rec in outcome.records.items()}
     by_angle: dict[str, Any] = {}
     for angle in design.angles_deg:
-        rids = [rid for rid, rec in outcome.records.items() if rec.spec.meta["angle_deg"] == angle]
+        at = [rid for rid, rec in outcome.records.items() if rec.spec.meta["angle_deg"] == angle]
+        # a scout that fell did not walk the ramp: its run is reported, not averaged
+        fell = [r for r in at if outcome.records[r].summary["fell"]]
+        rids = [r for r in at if r not in fell]
         seg_summary = {
             seg: {metric: summarize([per_run[r]["segments"][seg][metric] for r in rids])
                   for metric in (*LAYERS, "slip_rate", "slip_events")}
             for seg in SEGMENTS}
-        by_angle[f"{angle:g}"] = {"runs": rids, "seeds": [outcome.records[r].spec.job.seed for r in rids],
+        by_angle[f"{angle:g}"] = {"runs": rids, "seeds": [outcome.records[r].spec.job.seed for r in rids], "fell": fell,
                                   "rmse_m": summarize([per_run[r]["rmse_m"] for r in rids]),
                                   "segments": seg_summary, "claims": _claims(rids, per_run)}
     results = {"design": design.__dict__, "paper": PAPER, "res_m": RES_M, "per_run": per_run, "by_angle": by_angle}
@@ -211,9 +214,11 @@ def _report(opts: ExperimentOptions, design: Design, records: dict[str, RunRecor
              f"route {design.route}, {design.duration_s:g} s at most, fresh grid per run, {RES_M:g} m cells. "
              "Segment statistics: mean of the cells' means within 1 m of the route, then mean ± sd over runs.")
     rep.heading("Elevation RMSE against the truth")
-    rep.table(["angle", "RMSE (m), ours", "paper (0.4 m grid)", "runs fell"],
+    rep.para("Runs whose scout fell are left out of every mean and claim, and listed with their RMSE.")
+    rep.table(["angle", "RMSE (m), ours", "paper (0.4 m grid)", "fell (excluded)"],
               [[f"{a}°", mean_sd(v["rmse_m"], 3), PAPER["rmse_m"],
-                sum(bool(records[r].summary["fell"]) for r in v["runs"])] for a, v in by_angle.items()])
+                "; ".join(f"{r} after {records[r].summary['distance_m']:.1f} m, RMSE {per_run[r]['rmse_m']:.3f} m"
+                          for r in v["fell"]) or "-"] for a, v in by_angle.items()])
     rep.heading("Per-segment layer statistics")
     rows = []
     for a, v in by_angle.items():
