@@ -132,11 +132,12 @@ def ranking(per_run: dict[str, Any], design: Design, policy: GiaSupport) -> dict
     for key, _, lower_better in METRICS:
         orders, rank_rows = [], []
         for seed in design.terrain_seeds:
-            vals = [per_run.get(run_id(seed, r), {}).get("policies", {}).get(policy, {}).get(key, math.nan)
-                    for r in routes]
-            if not all(np.isfinite(vals)):
+            runs = [per_run.get(run_id(seed, r), {}) for r in routes]
+            vals = [v.get("policies", {}).get(policy, {}).get(key, math.nan) for v in runs]
+            if not all(np.isfinite(vals)) or not all(runs):
                 continue
             score = vals if lower_better else [-v for v in vals]
+            score = [math.inf if v["fell"] else x for v, x in zip(runs, score, strict=True)]  # a fall ranks last
             ranks = ranks_ascending(score)
             rank_rows.append(ranks)
             orders.append(", ".join(r for _, r in sorted(zip(ranks, routes, strict=True))))
@@ -160,9 +161,11 @@ def run(opts: ExperimentOptions, design: Design | None = None) -> dict[str, Any]
     for policy in design.policies:
         table[policy] = {}
         for route in design.routes:
-            rows = [v for v in per_run.values() if v["route"] == route]
+            every = [v for v in per_run.values() if v["route"] == route]
+            rows = [v for v in every if not v["fell"]]  # a fallen scout did not walk the route: not averaged
             table[policy][route] = {key: summarize([v["policies"][policy][key] for v in rows]) for key, _, _ in METRICS}
             table[policy][route]["seeds"] = [v["terrain_seed"] for v in rows]
+            table[policy][route]["fell_seeds"] = [v["terrain_seed"] for v in every if v["fell"]]
     for policy in design.policies:
         rankings[policy] = ranking(per_run, design, policy)
     consistency = _consistency(per_run)
@@ -221,12 +224,15 @@ def _report(opts: ExperimentOptions, design: Design, records: dict[str, RunRecor
             rankings: dict[str, Any], consistency: dict[str, Any], per_run: dict[str, Any]) -> Report:
     rep = Report(f"lunar-routes (paper Table I, Fig. 5): {opts.size}, state estimate {opts.state_estimate}")
     rep.para(f"Routes {', '.join(design.routes)} on lunar seeds {', '.join(map(str, design.terrain_seeds))}, "
-             f"{design.duration_s:g} s at most each; metrics from each scout's own grid, mean and 95 % CI over seeds.")
+             f"{design.duration_s:g} s at most each; metrics from each scout's own grid, mean and 95 % CI over seeds. "
+             "A run whose scout fell is not averaged (its seed is listed) and ranks last on every metric.")
     for policy in design.policies:
         rep.heading(f"Table I, GIA support `{policy}`")
         header = ["metric", *[f"{r} (ours)" for r in design.routes], *[f"paper traj. {i + 1}" for i in range(3)]]
         rows = [[label, *[mean_ci(table[policy][r][key]) for r in design.routes], *PAPER[key]]
                 for key, label, _ in METRICS]
+        rows.append(["falls (seeds; not averaged)", *[", ".join(map(str, table[policy][r]["fell_seeds"])) or "-"
+                                                      for r in design.routes], 0, 0, 0])
         rep.table(header, rows)
         rep.table(["metric", "modal order (best first)", "share of seeds", "Kendall's W", "seeds"],
                   [[label, rankings[policy][key]["modal_order"], fmt(rankings[policy][key]["modal_share"]),
