@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench bench-deploy clean zenohd cluster
+.PHONY: demo test lint bench bench-deploy clean zenohd cluster experiments-quick
 
 $(STAMP): pyproject.toml setup.py
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -35,6 +35,9 @@ bench-deploy: $(STAMP)  ## the deployment figures (docs/PERFORMANCE.md, 2026-12-
 	$(BIN)/python bench/agents500.py --agents 300
 	$(BIN)/python bench/ingest.py --postgres
 	$(BIN)/python bench/rest.py --postgres
+
+experiments-quick: $(STAMP)  ## the paper's experiments at CI size (docs/RESULTS.md has the full ones)
+	$(BIN)/sim-fleet experiment all --quick --out runs/experiments-quick
 
 zenohd:  ## the real Zenoh router, built once into ~/.cache/scoutmap (deploy/zenohd.py)
 	$(PY) -m deploy.zenohd build
