@@ -92,6 +92,8 @@ class FieldGrid:
         block = float(res_m if block_m is None else block_m)
         if not (math.isfinite(block) and block > 0):
             raise FieldError(f"block_m must be a finite number > 0, got {block_m!r}")
+        if block < res_m:  # a block finer than a cell holds no cell of its own (and there would be too many)
+            raise FieldError(f"block_m {block:g} is below the map's cell size {res_m:g} m")
         ix0, iy0, nx, ny = raster_window((xmin, ymin, xmax, ymax), res_m)
         nbx = max(1, math.ceil((xmax - xmin) / block - 1e-9))
         nby = max(1, math.ceil((ymax - ymin) / block - 1e-9))

@@ -106,7 +106,7 @@ def test_coverage_defaults_to_one_cell_blocks(client: TestClient) -> None:
 
 
 @pytest.mark.parametrize(("value", "words"), [("0", "greater than 0"), ("nan", "finite"), ("-2", "greater"),
-                                              ("0.001", "blocks"), ("abc", "number")])
+                                              ("0.001", "cell size"), ("5e-324", "cell size"), ("abc", "number")])
 def test_bad_block_sizes_are_422(client: TestClient, value: str, words: str) -> None:
     r = client.get(f"{URL}/coverage", params={"block_m": value})
     assert r.status_code == 422, r.text
