@@ -1,4 +1,4 @@
-"""Zenoh authentication and access control of ``fusion-server --auth`` (docs/security-zenoh.md).
+"""Zenoh authentication and access control of ``fusion-server --auth`` (docs/security.md "Zenoh").
 
 The policy itself (``fusion_server.zenoh_acl``) is checked by Zenoh's own key-expression inclusion, the
 relation its access control matches rules by; the rest runs a real in-process router: the fusion
