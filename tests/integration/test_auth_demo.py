@@ -57,9 +57,9 @@ def test_simulated_scouts_authenticate_as_themselves(tmp_path: Path) -> None:
 def test_secure_demo_maps_through_the_locked_router(tmp_path: Path) -> None:
     http, zenoh_port = _free_port(), _free_port()
     proc = subprocess.run(
-        [str(BIN / "sim-fleet"), "demo", "--secure", "--scouts", "1", "--duration", "8",
-         "--http", f"127.0.0.1:{http}", "--listen", f"tcp/127.0.0.1:{zenoh_port}", "--mission", "demo-secure",
-         "--out", str(tmp_path)],
+        [str(BIN / "sim-fleet"), "demo", "--secure", "--exit-when-done", "--speedup", "0", "--scouts", "1",
+         "--duration", "8", "--http", f"127.0.0.1:{http}", "--listen", f"tcp/127.0.0.1:{zenoh_port}",
+         "--mission", "demo-secure", "--out", str(tmp_path)],
         capture_output=True, text=True, timeout=300, env={"PATH": str(BIN), "COLUMNS": "160"},
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
