@@ -159,6 +159,13 @@ def committed_agents(db: Path) -> set[str]:
         return set()
 
 
+def agent_fault_counters(http_port: int, lock: Lock, name: str) -> dict[str, int]:
+    """Per agent, one of the counters its statuses carry, as the server's agents route shows them."""
+    body = httpx.get(f"http://127.0.0.1:{http_port}/api/v1/missions/{MISSION}/agents", timeout=10.0,
+                     headers=lock.http_headers()).json()
+    return {a["agent"]: int(a["counters"].get(name, 0)) for a in body["agents"]}
+
+
 def registry_counters(http_port: int, lock: Lock) -> dict[str, float]:
     """The server's registry counters from its Prometheus ``/metrics``."""
     text = httpx.get(f"http://127.0.0.1:{http_port}/metrics", timeout=10.0, headers=lock.http_headers()).text
@@ -234,7 +241,11 @@ def test_three_lossy_agents_and_a_killed_server_converge(router: str, logs: dict
         assert_tiles_equal(fused_by_query(router, lock), want)
         counters = registry_counters(http_port, lock)  # of the restarted server
         assert counters.get("store_restored", 0) > 0  # it rebuilt what the killed one had committed
-        assert counters.get("resync_applied", 0) > 0 and counters.get("deltas_gap", 0) > 0
+        assert counters.get("resync_applied", 0) > 0  # it healed through the agents' digests
+        # the losses happened: each agent's own fault counters, as its statuses told the restarted server
+        # (a gap on the restarted server needs deltas after its restart, which a slow start may miss)
+        dropped = agent_fault_counters(http_port, lock, "fault_dropped")
+        assert set(dropped) == set(logs) and all(n > 0 for n in dropped.values()), dropped
         server.send_signal(signal.SIGTERM)  # graceful: final group commit
         assert server.wait(20) == 0, server_log.read_text()[-2000:]
         assert_tiles_equal(fused_from_store(db), want)
