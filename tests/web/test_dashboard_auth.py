@@ -18,7 +18,7 @@ from typing import Any
 import httpx
 import pytest
 import uvicorn
-from dashboard_kit import CHROMIUM, MISSION, DeltaBuilder, Server, free_port, wait_for, wait_settled, web_mission_deltas
+from dashboard_kit import MISSION, DeltaBuilder, Server, free_port, wait_for, wait_settled, web_mission_deltas
 
 from fusion_server.app import create_app
 from fusion_server.registry import Registry
@@ -67,20 +67,6 @@ def locked(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Server, R
     finally:
         uv.should_exit = True
         thread.join(15)
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Any]:
-    if not CHROMIUM.exists():
-        pytest.skip(f"{CHROMIUM} not found: apt-get install chromium")
-    from playwright.sync_api import sync_playwright
-
-    with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=["--no-sandbox"])
-        try:
-            yield b
-        finally:
-            b.close()
 
 
 class Tab:
