@@ -31,6 +31,7 @@ from rich.table import Table
 from schemas.zenoh_config import write_private
 from sim_fleet.fleet.explore import run_explore
 from sim_fleet.fleet.explore_report import print_exploration
+from sim_fleet.fleet.lifetime import die_with_parent_hook
 from sim_fleet.report import print_run_table
 from sim_fleet.settings import SimSettings, scout_agent
 from sim_fleet.terrains.friction import field_params
@@ -80,7 +81,7 @@ def _start_server(settings: SimSettings, db: Path, log_path: Path,
     if auth_file is not None:
         cmd += ["--auth", str(auth_file)]
     log = log_path.open("wb")
-    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
+    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, preexec_fn=die_with_parent_hook())
 
 
 def _wait_healthy(base: str, proc: subprocess.Popen[bytes], timeout_s: float = 180.0) -> None:
