@@ -97,9 +97,10 @@ def run_worker(endpoint: str, names: list[str], rounds: int, period_s: float, ob
         time.sleep(max(0.0, period_s - (time.monotonic() - start)))
     last_publish = time.monotonic()
     tiles = {grid.agent: {tile: grid.tile_data(*tile) for tile in grid.tiles()} for grid in grids}
+    digests = {grid.agent: grid.digest() for grid in grids}
     deltas = sum(node.counters["deltas_published"] for node in nodes)
-    out.put({"names": names, "tiles": tiles, "connected_s": connected_s, "publish_s": last_publish - t1,
-             "last_publish": last_publish, "deltas": deltas})
+    out.put({"names": names, "tiles": tiles, "digests": digests, "connected_s": connected_s,
+             "publish_s": last_publish - t1, "last_publish": last_publish, "deltas": deltas})
     stop.wait(600)
     missing = 0
     for node in nodes:
@@ -136,6 +137,20 @@ def fused_equals(service: Any, want: dict[tuple[int, int], Any]) -> bool:
                     and np.allclose(gs.m2[known], ws.m2[known], rtol=1e-9, atol=1e-12)):
                 return False
     return True
+
+
+def lagging(service: Any, digests: dict[str, list[tuple[int, int, int]]], limit: int = 20) -> list[list[Any]]:
+    """``[agent, tx, ty, applied seq, agent's seq]`` of the contributions the server holds at an older
+    seq than the agent published (what an unsettled map lacks), at most ``limit``."""
+    out: list[list[Any]] = []
+    with service.registry.lock:
+        mm = service.registry.mission(MISSION)
+        for agent, digest in sorted(digests.items()):
+            for tx, ty, seq in digest:
+                applied = mm.applied_seq(agent, 1, tx, ty) if mm is not None else 0
+                if applied < seq:
+                    out.append([agent, int(tx), int(ty), applied, int(seq)])
+    return out[:limit]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -179,6 +194,8 @@ def main(argv: list[str] | None = None) -> int:
                 time.sleep(0.2)
                 matched = fused_equals(service, want)
             settle_s = time.monotonic() - last_publish
+            digests = {a: d for r in reports for a, d in r["digests"].items()}
+            behind = lagging(service, digests)
             stop.set()
             missing = sum(collect(out)["missing"] for _ in procs)
             for proc in procs:
@@ -193,6 +210,7 @@ def main(argv: list[str] | None = None) -> int:
                 "connect_s_max": round(max(r["connected_s"] for r in reports), 1),
                 "publish_s_max": round(max(r["publish_s"] for r in reports), 1),
                 "missing_after_flush": missing,
+                "lagging_at_settle_end": behind,
                 "server_counters": {k: v for k, v in counters.items()
                                     if k.startswith(("deltas_", "resync_", "status_", "queue_dropped"))},
                 "load_average_1min": os.getloadavg()[0],

@@ -9,13 +9,16 @@ ingest for the GIL on every sample. Ring drops are not counted by Zenoh; they sh
 ``(kind, key, bytes)`` to :meth:`Ingest.offer`; the queryables read the registry under its lock
 (a few ms at most) and drop the query at once. State queries (``session.get`` with consolidation
 ``NONE``, one reply per epoch the agent holds) run on :class:`Resyncer` worker threads, never on the
-ingest thread, deduplicated per tile and rate-limited per tile.
+ingest thread, deduplicated per tile and rate-limited per tile; a request held back by either rule is
+deferred, never dropped.
 """
 
 from __future__ import annotations
 
 import contextlib
+import heapq
 import logging
+import math
 import queue
 import threading
 import time
@@ -77,7 +80,15 @@ def open_session(settings: FusionSettings) -> zenoh.Session:
 
 
 class Resyncer:
-    """Worker threads that ask agents for tile states and feed the replies to the ingest queue."""
+    """Worker threads that ask agents for tile states and feed the replies to the ingest queue.
+
+    A request is never forgotten (docs/design.md, "Gap resync"): one that arrives while the tile's query
+    runs (whose reply may predate what is now asked for), within ``resync_min_interval_s`` of the last
+    query, or when the queue is full is *deferred*: the tile is asked again once the running query has
+    ended and the interval has passed, once however many requests came meanwhile. Dropping it instead
+    left a gap unhealed until some later status happened to ask again, and an agent that had published
+    its last status never did.
+    """
 
     def __init__(self, session: zenoh.Session, ingest: Ingest, registry: Registry,
                  settings: FusionSettings) -> None:
@@ -87,11 +98,19 @@ class Resyncer:
         self._settings = settings
         self._queue: queue.Queue[TileReq | None] = queue.Queue(maxsize=settings.resync_queue)
         self._lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)
+        """Wakes the timer thread when a deferred request is added (or at stop)."""
         self._outstanding: set[TileReq] = set()
+        self._again: set[TileReq] = set()
+        """Outstanding tiles asked for again meanwhile: deferred when their query ends."""
+        self._deferred: dict[TileReq, float] = {}
+        """Deferred tile -> when (monotonic s) it may be asked; ``_heap`` orders the same entries."""
+        self._heap: list[tuple[float, TileReq]] = []
         self._last_s: dict[TileReq, float] = {}
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=self._run, name=f"fusion-resync-{i}", daemon=True)
                          for i in range(settings.resync_workers)]
+        self._threads.append(threading.Thread(target=self._run_timer, name="fusion-resync-timer", daemon=True))
 
     def start(self) -> None:
         for thread in self._threads:
@@ -99,6 +118,8 @@ class Resyncer:
 
     def stop(self, timeout_s: float) -> None:
         self._stop.set()
+        with self._wake:
+            self._wake.notify_all()
         for _ in self._threads:
             with contextlib.suppress(queue.Full):
                 self._queue.put_nowait(None)
@@ -106,29 +127,89 @@ class Resyncer:
         for thread in self._threads:
             thread.join(max(0.0, deadline - time.monotonic()))
 
+    @property
+    def outstanding(self) -> int:
+        """Tiles whose query is queued or running (a gauge)."""
+        with self._lock:
+            return len(self._outstanding)
+
+    @property
+    def deferred(self) -> int:
+        """Tiles waiting to be asked again (a gauge)."""
+        with self._lock:
+            return len(self._deferred) + len(self._again)
+
     def request(self, mission: str, agent: str, tx: int, ty: int) -> bool:
-        """Queue a state query unless one is outstanding or the tile was asked for very recently."""
+        """Queue a state query now, or defer it (see the class docstring); True when queued now."""
         req = (mission, agent, int(tx), int(ty))
         counters = self._registry.counters
         now = time.monotonic()
         with self._lock:
             if req in self._outstanding:
                 counters["resync_deduplicated"] += 1
+                self._again.add(req)
                 return False
-            if now - self._last_s.get(req, -1e18) < self._settings.resync_min_interval_s:
+            due_s = self._last_s.get(req, -math.inf) + self._settings.resync_min_interval_s
+            if now < due_s:
                 counters["resync_rate_limited"] += 1
+                self._defer_locked(req, due_s)
                 return False
             self._outstanding.add(req)
             self._last_s[req] = now
+        return self._enqueue(req)
+
+    def _enqueue(self, req: TileReq) -> bool:
+        """Hand an outstanding request to the workers; a full queue defers it by the interval."""
         try:
             self._queue.put_nowait(req)
         except queue.Full:
+            self._registry.counters["resync_dropped"] += 1
             with self._lock:
                 self._outstanding.discard(req)
-            counters["resync_dropped"] += 1
+                self._defer_locked(req, time.monotonic() + max(self._settings.resync_min_interval_s, 0.05))
             return False
-        counters["resync_requests"] += 1
+        self._registry.counters["resync_requests"] += 1
         return True
+
+    def _defer_locked(self, req: TileReq, due_s: float) -> None:
+        """Remember ``req`` until ``due_s`` (the earlier time wins when it is deferred already)."""
+        if self._stop.is_set():
+            return
+        old = self._deferred.get(req)
+        if old is not None and old <= due_s:
+            return
+        self._deferred[req] = due_s
+        heapq.heappush(self._heap, (due_s, req))
+        self._registry.counters["resync_deferred"] += 1
+        self._wake.notify()
+
+    def _run_timer(self) -> None:
+        """Ask the deferred tiles when they are due (a tile outstanding by then waits for its query)."""
+        with self._wake:
+            while not self._stop.is_set():
+                if not self._heap:
+                    self._wake.wait()
+                    continue
+                due_s, req = self._heap[0]
+                now = time.monotonic()
+                if due_s > now:
+                    self._wake.wait(due_s - now)
+                    continue
+                heapq.heappop(self._heap)
+                if self._deferred.get(req) != due_s:
+                    continue  # superseded by an earlier entry for the same tile
+                del self._deferred[req]
+                if req in self._outstanding:
+                    self._again.add(req)
+                    continue
+                self._outstanding.add(req)
+                self._last_s[req] = now
+                self._registry.counters["resync_retried"] += 1
+                self._wake.release()
+                try:
+                    self._enqueue(req)
+                finally:
+                    self._wake.acquire()
 
     def _run(self) -> None:
         while not self._stop.is_set():
@@ -143,7 +224,10 @@ class Resyncer:
             finally:
                 with self._lock:
                     self._outstanding.discard(req)
-                    self._last_s[req] = time.monotonic()
+                    now = self._last_s[req] = time.monotonic()
+                    if req in self._again:
+                        self._again.discard(req)
+                        self._defer_locked(req, now + self._settings.resync_min_interval_s)
 
     def _query(self, req: TileReq) -> None:
         mission, agent, tx, ty = req

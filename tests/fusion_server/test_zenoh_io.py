@@ -135,7 +135,8 @@ def test_statuses_go_to_the_ingest_inbox(io: ZenohIO, client: zenoh.Session) -> 
 def test_a_resync_asks_the_agent_and_queues_its_replies(io: ZenohIO, client: zenoh.Session,
                                                         registry: Registry) -> None:
     """The Resyncer's query reaches the agent's state queryable; each reply lands in the ingest inbox.
-    A second request while the first is outstanding or just answered is not sent again."""
+    A second request while the first is outstanding or just answered is not sent at once (it is deferred:
+    test_resync_retry.py)."""
     asked: list[str] = []
     reply = codec.encode(fused_state("m1", 0, 0, 0.25, 1, 1.0, "stride", TileData()))
 
