@@ -12,13 +12,21 @@ and m2 to 1e-9 relative): ``settle_s`` is that moment after the last publish, an
 comparison can only happen once every grid has arrived: ``first_check_after_last_publish_s``). Then each agent shuts
 down gracefully (its flush must find nothing missing).
 
+With ``--router zenohd`` a real ``zenohd`` (deploy/zenohd.py; ``make zenohd``) is the router instead: the
+agents and the server are all its clients (docs/design.md "Deployment"); the in-process zenoh-python
+router stops accepting client sessions at about 310 on a 2-core machine (docs/PERFORMANCE.md).
+``--zenohd-max-sessions`` and ``--zenohd-accept-pending`` set the router's
+``transport/unicast/max_sessions`` and ``accept_pending`` (zenohd's defaults: 1000 and 100).
+
 Prints one JSON object: agents, tiles, contributions, deltas, settle_s, the server's counters, the
-time to connect every agent and to publish, and whether the map matched.
+time to connect every agent and to publish, whether the map matched, and (when it did not) which
+contributions the server holds at an older seq than their agent published.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import multiprocessing as mp
 import os
@@ -139,6 +147,19 @@ def fused_equals(service: Any, want: dict[tuple[int, int], Any]) -> bool:
     return True
 
 
+def zenohd_router(folder: Path, endpoint: str, max_sessions: int | None,
+                  accept_pending: int | None) -> Any:
+    """A ``zenohd`` listening on ``endpoint``, started and stopped as a context manager. ``deploy/`` is a
+    folder beside the packages, not an installed package."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+    from deploy.zenohd import ZenohdRouter
+
+    unicast = {k: v for k, v in (("max_sessions", max_sessions), ("accept_pending", accept_pending))
+               if v is not None}
+    extra = {"transport": {"unicast": unicast}} if unicast else None
+    return ZenohdRouter("zenohd", folder / "zenohd", [endpoint], config_extra=extra)
+
+
 def lagging(service: Any, digests: dict[str, list[tuple[int, int, int]]], limit: int = 20) -> list[list[Any]]:
     """``[agent, tx, ty, applied seq, agent's seq]`` of the contributions the server holds at an older
     seq than the agent published (what an unsettled map lacks), at most ``limit``."""
@@ -162,6 +183,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--obs", type=int, default=40, help="observations per agent per round")
     p.add_argument("--fault-drop", type=float, default=0.0)
     p.add_argument("--settle-timeout-s", type=float, default=300.0)
+    p.add_argument("--router", choices=("embedded", "zenohd"), default="embedded",
+                   help="the server's in-process router, or a zenohd every session joins as a client")
+    p.add_argument("--zenohd-max-sessions", type=int, default=None, help="zenohd transport/unicast/max_sessions")
+    p.add_argument("--zenohd-accept-pending", type=int, default=None, help="zenohd transport/unicast/accept_pending")
     args = p.parse_args(argv)
     from tqdm import tqdm
 
@@ -173,9 +198,14 @@ def main(argv: list[str] | None = None) -> int:
     names = [f"scout-{i:03d}" for i in range(args.agents)]
     groups = [names[i::args.procs] for i in range(args.procs)]
     result: dict[str, Any] = {"agents": args.agents, "procs": args.procs, "rounds": args.rounds,
-                              "period_s": args.period_s, "fault_drop": args.fault_drop}
-    with tempfile.TemporaryDirectory() as tmp:
-        settings = FusionSettings(listen=[endpoint], db=Path(tmp) / "fleet.sqlite")
+                              "period_s": args.period_s, "fault_drop": args.fault_drop, "router": args.router}
+    with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
+        if args.router == "zenohd":
+            stack.enter_context(zenohd_router(Path(tmp), endpoint, args.zenohd_max_sessions,
+                                              args.zenohd_accept_pending))
+            settings = FusionSettings(connect=[endpoint], db=Path(tmp) / "fleet.sqlite")
+        else:
+            settings = FusionSettings(listen=[endpoint], db=Path(tmp) / "fleet.sqlite")
         with FusionService(settings) as service:
             ctx = mp.get_context("spawn")
             out, stop = ctx.Queue(), ctx.Event()
