@@ -13,19 +13,26 @@ import sys
 from pathlib import Path
 
 import pytest
+from zenohd_fixture import require_zenohd
 
 pytestmark = pytest.mark.slow
 
 BENCH = Path(__file__).resolve().parents[2] / "bench" / "agents500.py"
 
 
-def test_a_lossy_fleet_settles_to_the_offline_merge(tmp_path: Path) -> None:
+@pytest.mark.parametrize("router", ["embedded", "zenohd"])
+def test_a_lossy_fleet_settles_to_the_offline_merge(tmp_path: Path, router: str) -> None:
+    """The server's own router, and a real zenohd that the agents and the server join as clients (how
+    500 agents are served, docs/PERFORMANCE.md)."""
+    if router == "zenohd":
+        require_zenohd()
     cmd = [sys.executable, str(BENCH), "--agents", "24", "--procs", "3", "--rounds", "3", "--period-s", "0.5",
-           "--fault-drop", "0.1", "--settle-timeout-s", "120"]
+           "--fault-drop", "0.1", "--settle-timeout-s", "120", "--router", router]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900, cwd=tmp_path)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]  # the JSON says what did not settle
     result = json.loads(proc.stdout)
-    assert result["matched_offline_merge"] is True
+    assert result["router"] == router
+    assert result["matched_offline_merge"] is True and result["lagging_at_settle_end"] == []
     assert result["missing_after_flush"] == 0
     counters = result["server_counters"]
     assert result["contributions"] >= result["tiles"] > 0
