@@ -102,7 +102,7 @@ def test_a_rate_limited_resync_of_a_lost_last_delta_is_retried(free_endpoint: st
         assert sorted(got) == sorted(want)
         for tile, data in want.items():
             assert_tile_close(got[tile], data, extremes=False, where=str(tile))
-        assert node.missing_on_server() == []
+        assert wait_for(lambda: node.missing_on_server() == [], 5.0)  # fused/applied: once it is committed
 
 
 @pytest.fixture
