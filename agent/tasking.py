@@ -8,8 +8,8 @@ task went only from the scout's statuses, so the scout reports ``task_target`` a
 - ``idle``: no target (none given yet, or the server has nothing to do);
 - ``en_route``: following the path to the target;
 - ``reached``: within ``arrive_radius_m`` of the target (the navigator's own arrival counts too);
-- ``abandoned``: no progress along the path for ``stall_window_s`` (blocked, slipping in place), or
-  the scout fell.
+- ``abandoned``: no progress along the path for ``stall_window_s`` (blocked, slipping in place), the
+  scout backed off steep ground (``hazard``: its navigator's retreat), or it fell.
 
 Until the server has seen a ``reached`` / ``abandoned`` report it may still answer with the same
 target: such an answer is ignored for ``reoffer_grace_s`` (the scout holds still and asks again), then
@@ -105,6 +105,8 @@ class TaskFollower:
         self.tasks_taken = 0
         self.tasks_reached = 0
         self.tasks_abandoned = 0
+        self.hazards = 0
+        """Tasks given up because the scout backed off steep ground."""
         self._next_ask_s = -math.inf
         self._finished: XY | None = None
         self._finished_at_s = -math.inf
@@ -176,14 +178,20 @@ class TaskFollower:
         else:
             self.tasks_abandoned += 1
 
-    def update(self, t_s: float, xy: XY, arrived: bool = False, fallen: bool = False) -> TaskState:
+    def update(self, t_s: float, xy: XY, arrived: bool = False, fallen: bool = False,
+               hazard: bool = False) -> TaskState:
         """Advance with the scout's estimate at ``t_s`` (``arrived``: its navigator reached the path's
-        end; ``fallen``: it fell); returns the state to report."""
+        end; ``fallen``: it fell; ``hazard``: it backed off steep ground and stands still); returns the
+        state to report."""
         if fallen and not self.fallen:
             self.fallen = True
             if self.state == "en_route":
                 self._finish("abandoned", t_s)
         if self.state != "en_route" or self.target is None:
+            return self.state
+        if hazard:
+            self.hazards += 1
+            self._finish("abandoned", t_s)
             return self.state
         cfg = self.config
         if arrived or math.hypot(xy[0] - self.target[0], xy[1] - self.target[1]) < cfg.arrive_radius_m:
@@ -205,4 +213,4 @@ class TaskFollower:
 
     def counters(self) -> dict[str, int]:
         return {"tasks_taken": self.tasks_taken, "tasks_reached": self.tasks_reached,
-                "tasks_abandoned": self.tasks_abandoned}
+                "tasks_abandoned": self.tasks_abandoned, "hazards": self.hazards}

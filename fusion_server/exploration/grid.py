@@ -16,6 +16,7 @@ import numpy.typing as npt
 from scipy import ndimage
 
 from fusion_server.exploration.field import FieldGrid
+from fusion_server.exploration.hazard import HazardCost, add_hazard
 from fusion_server.paths import Prior, Weights, cell_cost
 from schemas.limits import SLIP_LAYER, STATS_LAYERS
 from schemas.raster import GetTile, read_window
@@ -56,10 +57,15 @@ class MapGrid:
     inside: BoolArray
     """``(ny, nx)``: the cell belongs to the field."""
     field: FieldGrid
+    hazard: BoolArray | None = None
+    """``(ny, nx)``: cells whose cost holds the hazard term (fusion_server.exploration.hazard), None
+    when no hazard rule was applied."""
 
     @staticmethod
-    def read(get_tile: GetTile, field: FieldGrid, weights: Weights, prior: Prior, margin_cells: int = 4) -> MapGrid:
-        """Read the field (plus ``margin_cells`` around it, room for paths along its edge) from the map."""
+    def read(get_tile: GetTile, field: FieldGrid, weights: Weights, prior: Prior, margin_cells: int = 4,
+             hazard: HazardCost | None = None) -> MapGrid:
+        """Read the field (plus ``margin_cells`` around it, room for paths along its edge) from the map;
+        with ``hazard``, steep known ground and the unknown just beyond it cost more."""
         ix0, iy0 = field.ix0 - margin_cells, field.iy0 - margin_cells
         nx, ny = field.nx + 2 * margin_cells, field.ny + 2 * margin_cells
 
@@ -71,7 +77,12 @@ class MapGrid:
             known |= np.isfinite(read(layer, "mean"))
         cost = cell_cost(known, read("cot", "mean"), read(SLIP_LAYER, "rate"), read("giim", "mean"),
                          read("giam", "mean"), weights, prior)
-        return MapGrid.of(known, cost, field, margin_cells)
+        grid = MapGrid.of(known, cost, field, margin_cells)
+        if hazard is None:
+            return grid
+        cost, mask = add_hazard(grid.cost, read("elevation", "mean"), known, field.res_m, hazard)
+        return MapGrid(grid.ix0, grid.iy0, grid.nx, grid.ny, grid.res_m, grid.known, cost, grid.inside,
+                       field, mask)
 
     @staticmethod
     def of(known: BoolArray, cost: np.ndarray, field: FieldGrid, margin_cells: int) -> MapGrid:
@@ -104,6 +115,10 @@ class MapGrid:
         if not bk.any():
             return np.ones_like(bk)
         return frontier(bk)
+
+    def cell_centre(self, row: int, col: int) -> tuple[float, float]:
+        """Centre (m) of window cell ``(row, col)``."""
+        return (self.ix0 + col + 0.5) * self.res_m, (self.iy0 + row + 0.5) * self.res_m
 
     def cell_of(self, x_m: float, y_m: float) -> tuple[int, int] | None:
         """``(row, col)`` of a position in the window, None outside it."""

@@ -69,6 +69,12 @@ class PlannerConfig:
     reach the map after its status says it arrived, and the block must not be handed out again."""
     overhead_cost: float = 3.0
     """Cost added to every trip (about 2 m of typical ground): prefers trips that gain several blocks."""
+    near_cost: float = 12.0
+    """Travel cost (about 8 m of unknown ground) within which candidates are preferred while any exists:
+    a far target holds a scout for most of a mission and its walk crosses other scouts' regions."""
+    regions: bool = True
+    """Prefer candidates in the scout's own region (the blocks nearer to it than to any other active
+    scout) while any exists: scouts spread over the field and their walks do not cross."""
     unknown_cost: float = 1.5
     """Cost per metre of unknown ground (the ``unknown`` weight of the path cost): about that of typical
     known ground, so scouts cross unmapped ground instead of detouring over mapped ground (paths/plan's
@@ -79,7 +85,8 @@ class PlannerConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-        for name in ("separation_m", "avoid_abandoned_s", "avoid_reached_s", "overhead_cost", "unknown_cost"):
+        for name in ("separation_m", "avoid_abandoned_s", "avoid_reached_s", "overhead_cost", "unknown_cost",
+                     "near_cost"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
@@ -207,7 +214,8 @@ class Planner:
                 del self._claims[s.agent]
                 free.append(s)
         if free:
-            self._assign(grid, block_known, free)
+            active = [s for s in scouts if s.online and not s.fallen]
+            self._assign(grid, block_known, free, active)
         for s in scouts:
             if s.agent in out.assignments:
                 continue
@@ -242,8 +250,9 @@ class Planner:
 
     # ---- assignment -------------------------------------------------------------------------------
 
-    def _assign(self, grid: MapGrid, block_known: np.ndarray, free: list[ScoutView]) -> None:
-        _cfg, fg = self.config, grid.field
+    def _assign(self, grid: MapGrid, block_known: np.ndarray, free: list[ScoutView],
+                active: list[ScoutView] | None = None) -> None:
+        cfg, fg = self.config, grid.field
         candidates = grid.frontier_blocks() & ~block_known
         for b in self._avoid:
             candidates[b[1], b[0]] = False
@@ -251,6 +260,12 @@ class Planner:
         if by.size == 0:
             return
         centres = np.array([fg.block_centre(int(i), int(j)) for i, j in zip(bx, by, strict=True)])
+        owner: np.ndarray | None = None
+        team = active if active is not None else free
+        if cfg.regions and len(team) > 1:
+            pos = np.array([(s.x, s.y) for s in team])
+            d = np.hypot(centres[:, None, 0] - pos[None, :, 0], centres[:, None, 1] - pos[None, :, 1])
+            owner = np.array([team[k].agent for k in np.argmin(d, axis=1)])
         cand_rows = np.array([grid.nearest_cell(float(x), float(y)) for x, y in centres])
         graph = cost_graph(grid.cost, grid.res_m)
         travel: dict[str, np.ndarray] = {}
@@ -265,7 +280,8 @@ class Planner:
             taken = {c.block for c in self._claims.values() if c.block is not None}
             best: tuple[float, ScoutView, int] | None = None
             for s in pending:
-                choice = self._best_for(grid, s, centres, bx, by, travel[s.agent], unknown, taken)
+                mine = None if owner is None else owner == s.agent
+                choice = self._best_for(grid, s, centres, bx, by, travel[s.agent], unknown, taken, mine)
                 if choice is not None and (best is None or choice[0] > best[0]):
                     best = (choice[0], s, choice[1])
             if best is None:
@@ -276,12 +292,19 @@ class Planner:
             pending.remove(s)
 
     def _best_for(self, grid: MapGrid, s: ScoutView, centres: np.ndarray, bx: np.ndarray, by: np.ndarray,
-                  cost: np.ndarray, unknown: np.ndarray, taken: set[Block]) -> tuple[float, int] | None:
-        """``(score, candidate index)`` of the best candidate for scout ``s``, None without one."""
+                  cost: np.ndarray, unknown: np.ndarray, taken: set[Block],
+                  mine: np.ndarray | None = None) -> tuple[float, int] | None:
+        """``(score, candidate index)`` of the best candidate for scout ``s``, None without one.
+
+        Preferences narrow the candidates only while some remain: the scout's own region (``mine``),
+        then those within ``near_cost``, then ``separation_m`` from other targets."""
         cfg = self.config
         ok = np.isfinite(cost) & np.array([(int(i), int(j)) not in taken for i, j in zip(bx, by, strict=True)])
         if not ok.any():
             return None
+        for prefer in (mine, cost <= cfg.near_cost):
+            if prefer is not None and (ok & prefer).any():
+                ok = ok & prefer
         gain = self._segment_gain(grid, (s.x, s.y), centres, unknown)
         score = np.where(ok, gain / (cost + cfg.overhead_cost + 1e-9), -np.inf)
         others = [c.target for a, c in self._claims.items() if a != s.agent]

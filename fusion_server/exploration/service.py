@@ -18,13 +18,16 @@ from dataclasses import dataclass
 from dataclasses import field as dc_field
 
 import numpy as np
+from scipy.sparse import csr_matrix
 
 from fusion_server import paths
 from fusion_server.errors import NotFoundError, RequestError
 from fusion_server.exploration.field import DEFAULT_FIELD, Bbox, FieldError, FieldGrid, field_around
 from fusion_server.exploration.grid import MapGrid, layer_known
+from fusion_server.exploration.hazard import HazardCost
 from fusion_server.exploration.overrides import MemoryTaskStore, TaskStore
 from fusion_server.exploration.planner import Assignment, Planner, PlannerConfig, ScoutView
+from fusion_server.exploration.travel import cheapest_cells, cost_graph, smooth_cells
 from fusion_server.fused_map import MissionMap
 from fusion_server.registry import Registry
 from schemas import limits
@@ -34,6 +37,11 @@ from schemas.tile import TileData
 
 MARGIN_CELLS = 4
 """Cells around the field in the planner's grid (room for paths along its edge)."""
+REPLAN_PERIOD_S = 2.0
+"""Wall seconds a plan is kept while only the map and the scouts' positions changed: every status (each
+scout every 0.5 s) and every delta used to re-step the plan, which made task queries miss the scouts'
+1 s timeout under load. A change of a scout's task state, liveliness or fall, or of an override,
+or a scout's arrival at its target re-plans at once."""
 
 
 @dataclass
@@ -53,6 +61,12 @@ class MissionPlan:
     get_tile: GetTile
     """The map this plan was made on (tiles read once)."""
     paths: dict[str, list[tuple[float, float]]] = dc_field(default_factory=dict)
+    made_s: float = 0.0
+    """``time.monotonic()`` when the plan was made."""
+    events: tuple[object, ...] = ()
+    """The inputs that re-plan at once (task states, liveliness, falls, overrides)."""
+    graph: csr_matrix | None = None
+    """The cost grid's graph (built on the first path asked of this plan)."""
 
 
 def _getter(registry: Registry, mm: MissionMap, agent: str | None = None) -> GetTile:
@@ -78,10 +92,13 @@ class Exploration:
     """Planners per mission over ``registry`` (see the module docstring)."""
 
     def __init__(self, registry: Registry, field: Bbox | None = None, config: PlannerConfig | None = None,
-                 store: TaskStore | None = None) -> None:
+                 store: TaskStore | None = None, hazard: HazardCost | None = None) -> None:
         self.registry = registry
         self.config = config or PlannerConfig()
         self.config.check()
+        self.replan_period_s = REPLAN_PERIOD_S
+        self.hazard = hazard or HazardCost()
+        self.hazard.check()
         self.store: TaskStore = store or MemoryTaskStore()
         self._field_setting = field
         self._fields: dict[str, Bbox] = {}
@@ -148,8 +165,18 @@ class Exploration:
                 version = mm.version
             key = (version, tuple(sorted((a, s.t, s.online, s.fallen, s.task_state, s.task_target)
                                          for a, s in scouts.items())), tuple(sorted(overrides.items())))
+            claims = self.claims(m)
+            reach = self.config.reach_m
+
+            def arrived(a: str, s: ScoutView) -> bool:
+                c = claims.get(a)
+                return c is not None and c.target is not None and math.dist((s.x, s.y), c.target) <= reach
+
+            events = (tuple(sorted((a, s.online, s.fallen, s.task_state, s.task_target, arrived(a, s))
+                                   for a, s in scouts.items())), tuple(sorted(overrides.items())))
             old = self._plans.get(m)
-            if old is not None and old.key == key:
+            if old is not None and (old.key == key or (
+                    old.events == events and time.monotonic() - old.made_s < self.replan_period_s)):
                 return old
             fg = FieldGrid.of(self.field_of(m, scouts), mm.res_m, self.config.block_m)
             if fg.nx * fg.ny > paths.MAX_PLAN_CELLS:
@@ -159,7 +186,8 @@ class Exploration:
                 get_tile, grid = old.get_tile, old.grid  # only statuses or overrides changed
             else:
                 get_tile = _getter(self.registry, mm)
-                grid = MapGrid.read(get_tile, fg, self.weights, self._prior(mm, get_tile), MARGIN_CELLS)
+                grid = MapGrid.read(get_tile, fg, self.weights, self._prior(mm, get_tile), MARGIN_CELLS,
+                                    self.hazard)
             planner = self._planners.setdefault(m, Planner(self.config))
             if self.store.planner_lock(m):
                 result = planner.step(grid, scouts.values(), overrides)
@@ -172,7 +200,7 @@ class Exploration:
             fb = grid.frontier_blocks() & ~bk
             frontier = [fg.block_centre(int(bx), int(by)) for by, bx in zip(*np.nonzero(fb), strict=True)]
             plan = MissionPlan(key, fg.field, fg.block_m, assignments, scouts, frontier, float(bk.mean()), grid,
-                               get_tile)
+                               get_tile, made_s=time.monotonic(), events=events)
             self._plans[m] = plan
             return plan
 
@@ -201,13 +229,26 @@ class Exploration:
                     reason=a.reason)
 
     def _path(self, m: str, plan: MissionPlan, agent: str, target: tuple[float, float]) -> list[tuple[float, float]]:
-        """The cheapest path (paths.plan, exploration weights) from the scout to its target, cached per plan."""
+        """The cheapest path from the scout to its target over the plan's cost grid (paths.plan's cost with
+        the exploration weights and the hazard term), straightened by line of sight; cached per plan."""
         cached = plan.paths.get(agent)
         if cached is not None and cached[-1] == target:
             return cached
         s = plan.scouts.get(agent)
         if s is None:  # a claim from an earlier plan (another replica plans): no position to start from
             return [target]
+        grid = plan.grid
+        start_cell, goal_cell = grid.cell_of(s.x, s.y), grid.cell_of(*target)
+        if start_cell is not None and goal_cell is not None:
+            if plan.graph is None:
+                plan.graph = cost_graph(grid.cost, grid.res_m)
+            cells = smooth_cells(cheapest_cells(plan.graph, (grid.ny, grid.nx), start_cell, goal_cell), grid.cost)
+            if cells:
+                points = [(s.x, s.y), *(grid.cell_centre(r, c) for r, c in cells[1:-1]), target]
+                if len(points) > limits.MAX_TASK_PATH_POINTS:
+                    points = [*points[:limits.MAX_TASK_PATH_POINTS - 1], target]
+                plan.paths[agent] = points
+                return points
         mm = self._mission(m)
         get_tile = plan.get_tile
         margin = MARGIN_CELLS * mm.res_m

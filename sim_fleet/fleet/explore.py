@@ -164,8 +164,8 @@ def summarize(summaries: list[dict[str, Any]], grid: BlockGrid, duration_s: floa
             "distance_m": sum(float(s["odometer_m"]) for s in summaries),
             "falls": sum(bool(s["fell"]) for s in summaries),
             "mission_time_s": min(float(s["sim_time_s"]) for s in summaries),
-            "tasks": {k: sum(int(s["exploration"]["tasks"][k]) for s in summaries)
-                      for k in ("tasks_taken", "tasks_reached", "tasks_abandoned")},
+            "tasks": {k: sum(int(s["exploration"]["tasks"].get(k, 0)) for s in summaries)
+                      for k in ("tasks_taken", "tasks_reached", "tasks_abandoned", "hazards")},
         },
     }
 

@@ -18,7 +18,7 @@ from agent.grid import LocalGrid
 from agent.task_client import TaskingNode
 from agent.tasking import TaskFollower
 from schemas.messages import ProprioFrames, Task
-from sim_fleet.control.navigation import thin_path
+from sim_fleet.control.navigation import HazardConfig, thin_path
 from sim_fleet.fleet.coverage import BlockGrid
 from sim_fleet.fleet.job import ScoutJob
 from sim_fleet.scout import FALL_TILT_DEG, SimScout
@@ -74,6 +74,8 @@ class Explorer:
         self.fallen_estimate = False
         self._asker = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"{job.agent}-task")
         self._pending: Future[Task | None] | None = None
+        self.hazard = HazardConfig()
+        """The navigator's retreat from steep ground (sim_fleet.control.navigation), set on its first tick."""
 
     @property
     def covered(self) -> bool:
@@ -86,9 +88,13 @@ class Explorer:
         self.fallen_estimate = self.fallen_estimate or estimated_tilt_cos(frames.base_q[-1]) < COS_FALL \
             or bool(truth.trunk_contact.any())
         follower, scout = self.follower, self.scout
+        nav = scout.controller.nav
+        if nav is not None and nav.hazard is None:
+            nav.hazard = self.hazard
+        retreated = nav is not None and nav.retreated
         before = follower.state
-        state = follower.update(t, xy, arrived=before == "en_route" and scout.reached_goal,
-                                fallen=self.fallen_estimate)
+        state = follower.update(t, xy, arrived=before == "en_route" and scout.reached_goal and not retreated,
+                                fallen=self.fallen_estimate, hazard=before == "en_route" and retreated)
         if before == "en_route" and state == "abandoned":
             scout.set_route([])  # stop where it is until the next task
         self._ask(t, xy)

@@ -65,7 +65,7 @@ def test_a_task_is_taken_followed_and_reached() -> None:
     assert f.update(5.0, (2.7, 0.1)) == "reached"
     assert f.due(5.0)  # asks at once for the next one
     assert f.report() == {"task_target": (3.0, 0.0), "task_state": "reached", "fallen": False}
-    assert f.counters() == {"tasks_taken": 1, "tasks_reached": 1, "tasks_abandoned": 0}
+    assert f.counters() == {"tasks_taken": 1, "tasks_reached": 1, "tasks_abandoned": 0, "hazards": 0}
 
 
 def test_a_finished_target_sent_again_is_ignored_for_a_grace_period_then_taken() -> None:
@@ -260,7 +260,7 @@ def test_the_fleet_figures_table_and_coverage_picture(tmp_path: Path) -> None:
     assert figures["team_own"] == [0.5, 0.75, 0.75] and figures["team_footprint"] == [0.5, 0.75, 1.0]
     final = figures["final"]
     assert (final["fused"], final["distance_m"], final["falls"], final["mission_time_s"]) == (0.75, 4.5, 0, 10.0)
-    assert final["tasks"] == {"tasks_taken": 4, "tasks_reached": 2, "tasks_abandoned": 0}
+    assert final["tasks"] == {"tasks_taken": 4, "tasks_reached": 2, "tasks_abandoned": 0, "hazards": 0}
     console = Console(width=120, record=True)
     print_exploration(figures, console)
     text = console.export_text()
