@@ -203,7 +203,8 @@ class Navigator:
         if state.t_run_s < prm.stand_s + cfg.settle_s or state.t_s < self._calm_from_s:
             return
         if steep(plane.coef, self.yaw_ref, cfg):
-            back = back_track(list(self._track), xy.copy(), cfg.back_m)
+            # the retreat ends within waypoint_tol_m of its last point: aim that much farther back
+            back = back_track(list(self._track), xy.copy(), cfg.back_m + prm.waypoint_tol_m)
             if back:
                 for _ in range(len(back) - 1):  # the track walked back is not walked back again
                     if self._track:
