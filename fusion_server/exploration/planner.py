@@ -12,6 +12,9 @@ scouts as their own statuses describe them and the operator overrides, and retur
 - **Rank**: ``gain / (travel cost + overhead)``, the travel cost from one Dijkstra over the fused cost
   map (the cost of ``paths/plan``); the overhead (the cost of a few metres) makes a trip that gains more
   blocks worth more than several short ones.
+- **Preferences**: while a candidate remains, the scout's own region (blocks nearer to it than to any
+  other active scout), then candidates within ``near_cost``; each narrows the choice only while it
+  leaves a candidate (scouts spread out, walks do not cross, no target across the whole field).
 - **Claims**: one per scout, never shared; a new target keeps ``separation_m`` from every other claimed
   target while such a candidate exists (otherwise the best unshared one: covering beats idling).
   Scouts are served greedily, the scout with the best candidate first.
