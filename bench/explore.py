@@ -11,7 +11,8 @@ fused map at the end, the median over the seeds, with the total distance walked 
 ``--jobs N`` runs N seeds at once (on a shared, loaded machine the runs then get a fairer share of the
 CPU; on a quiet one they slow each other). While a run is under way its folder's ``progress.json`` is
 rewritten every ``PROGRESS_PERIOD_S`` wall seconds from the live server (the fused coverage, each scout's
-mission time, odometer estimate and fall), so a run stopped early still leaves measured figures.
+mission time, position estimate, task and fall), so a run stopped early still leaves measured figures;
+touching ``snapshot.request`` in a run's folder makes the next rewrite also draw ``snapshot.png``.
 """
 
 from __future__ import annotations
@@ -66,9 +67,74 @@ def live_progress(base: str, mission: str) -> dict[str, Any]:
     return out
 
 
-def _watch_progress(base: str, mission: str, path: Path, stop: threading.Event) -> None:
+def snapshot_png(base: str, mission: str, seed: int, field: str, out_png: Path) -> Path | None:
+    """A picture of the live run: the fused elevation over the field, the scouts' trails (their own
+    estimates, as the server holds them; a cross where a scout fell) and, for scoring only, the terrain's
+    craters (dashed). None when the server does not answer."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from sim_fleet.terrains.registry import make_terrain
+
+    bbox = [float(v) for v in field.split(",")]
+    try:
+        raster = httpx.get(f"{base}/api/v1/missions/{mission}/layers/elevation",
+                           params={"bbox": field, "format": "json"}, timeout=30.0).json()
+        agents = httpx.get(f"{base}/api/v1/missions/{mission}/agents", params={"trail_max": 5000},
+                           timeout=30.0).json()
+        tasks = httpx.get(f"{base}/api/v1/missions/{mission}/tasks", timeout=30.0).json()
+        cov = httpx.get(f"{base}/api/v1/missions/{mission}/coverage", params={"block_m": 2.0}, timeout=30.0).json()
+    except (httpx.HTTPError, ValueError):
+        return None
+    data = np.array([[np.nan if v is None else v for v in row] for row in raster["data"]], dtype=float)
+    x0, y0 = raster["origin"]
+    res = float(raster["res"])
+    fig, ax = plt.subplots(figsize=(6.4, 6.0), constrained_layout=True)
+    ax.set_facecolor("#2b2b2b")
+    if data.size:
+        ny, nx = data.shape
+        image = ax.imshow(np.ma.masked_invalid(data), origin="lower", cmap="cividis", interpolation="nearest",
+                          extent=(x0, x0 + nx * res, y0, y0 + ny * res))
+        fig.colorbar(image, ax=ax, shrink=0.8, label="elevation (m)")
+    for x in np.arange(bbox[0], bbox[2] + 1e-9, 2.0):
+        ax.axvline(x, color="white", lw=0.3, alpha=0.3)
+    for y in np.arange(bbox[1], bbox[3] + 1e-9, 2.0):
+        ax.axhline(y, color="white", lw=0.3, alpha=0.3)
+    for c in make_terrain(f"lunar:{seed}").features["craters"]:
+        ax.add_patch(plt.Circle((c.x_m, c.y_m), c.radius_m, fill=False, ls="--", color="tomato", lw=0.8))
+    rows = agents.get("agents", agents) if isinstance(agents, dict) else agents
+    rows = rows.values() if isinstance(rows, dict) else rows
+    fallen = {t["agent"]: t["fallen"] for t in tasks.get("tasks", [])}
+    times = []
+    for a in sorted(rows, key=lambda r: r.get("agent", "")):
+        trail = np.array([p[1:3] for p in a.get("trail", [])], dtype=float).reshape(-1, 2)
+        times.append(float(a.get("t") or 0.0))
+        if len(trail):
+            line, = ax.plot(trail[:, 0], trail[:, 1], lw=1.0, label=a.get("agent"))
+            ax.plot(trail[0, 0], trail[0, 1], "o", color=line.get_color(), ms=4)
+            if fallen.get(a.get("agent")):
+                ax.plot(trail[-1, 0], trail[-1, 1], "x", color=line.get_color(), ms=9, mew=2)
+    share = cov.get("layers", {}).get("elevation", cov.get("covered", 0.0))
+    ax.set_title(f"lunar:{seed}, fused map: {100 * share:.0f} % of 2 m blocks, t = {min(times, default=0):.0f} s "
+                 f"(craters dashed)", fontsize=9)
+    ax.set_xlim(bbox[0], bbox[2])
+    ax.set_ylim(bbox[1], bbox[3])
+    ax.set_aspect("equal")
+    ax.legend(loc="upper left", fontsize=7)
+    fig.savefig(out_png, dpi=110)
+    plt.close(fig)
+    return out_png
+
+
+def _watch_progress(base: str, mission: str, path: Path, stop: threading.Event, seed: int, field: str) -> None:
     while not stop.wait(PROGRESS_PERIOD_S):
         path.write_text(json.dumps(live_progress(base, mission), indent=1))
+        if (path.parent / "snapshot.request").exists():  # touch it to get a picture of the live run
+            (path.parent / "snapshot.request").unlink()
+            snapshot_png(base, mission, seed, field, path.parent / "snapshot.png")
 
 
 def run_seed(seed: int, scouts: int, duration_s: float, field: str, out: Path, extra: list[str]) -> dict[str, Any]:
@@ -93,8 +159,8 @@ def run_seed(seed: int, scouts: int, duration_s: float, field: str, out: Path, e
             time.sleep(0.5)
         wall0 = time.monotonic()
         stop = threading.Event()
-        watcher = threading.Thread(target=_watch_progress, args=(base, f"lunar-{seed}", out / "progress.json", stop),
-                                   daemon=True)
+        watcher = threading.Thread(target=_watch_progress, daemon=True,
+                                   args=(base, f"lunar-{seed}", out / "progress.json", stop, seed, field))
         watcher.start()
         cmd = [str(BIN / "sim-fleet"), "explore", "--scouts", str(scouts), "--terrain", f"lunar:{seed}",
                f"--field={field}", "--duration", str(duration_s), "--speedup", "0", "--connect", endpoint,
