@@ -3,6 +3,7 @@ preferences (own region, near candidates). Pure: hand-made maps, no registry, Ze
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -75,7 +76,7 @@ def test_the_hazard_rule_checks_its_numbers() -> None:
 def _path_cost(cells: list[tuple[int, int]], cost: np.ndarray) -> float:
     """Line integral (cell units) of the polyline through the cell centres, sampled finely."""
     total = 0.0
-    for a, b in zip(cells, cells[1:], strict=False):
+    for a, b in itertools.pairwise(cells):
         rows, cols = segment_cells(a, b)
         total += math.hypot(b[0] - a[0], b[1] - a[1]) * float(cost[rows, cols].mean())
     return total
@@ -96,7 +97,7 @@ def test_the_smoothed_path_goes_round_a_costly_patch_and_never_cuts_across_it() 
     cells = cheapest_cells(graph, cost.shape, (10, 2), (10, 25))
     smooth = smooth_cells(cells, cost)
     assert 2 < len(smooth) < len(cells)
-    for a, b in zip(smooth, smooth[1:], strict=False):
+    for a, b in itertools.pairwise(smooth):
         rows, cols = segment_cells(a, b)
         assert cost[rows, cols].max() == 1.0  # no shortcut crosses the patch
     assert _path_cost(smooth, cost) <= _path_cost(cells, cost) + 1e-9
@@ -113,7 +114,7 @@ def test_smoothing_keeps_the_ends_and_never_crosses_dearer_ground_than_the_path(
     smooth = smooth_cells(cells, cost)
     assert smooth[0] == start and smooth[-1] == goal
     dearest = max(cost[r, c] for r, c in cells)
-    for a, b in zip(smooth, smooth[1:], strict=False):
+    for a, b in itertools.pairwise(smooth):
         if max(abs(a[0] - b[0]), abs(a[1] - b[1])) <= 1:
             continue  # the grid's own move (a diagonal one touches the corner cells' boundary only)
         rows, cols = segment_cells(a, b)
