@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from fusion_server import kernels
 from schemas.cellstats import CellStats
 from schemas.geometry import CELLS_PER_TILE
 from schemas.limits import SLIP_LAYER, STATS_LAYERS
@@ -171,7 +172,25 @@ class TilePool:
 
     def merge(self, name: str, rows: IntArray, g: IntArray, values: dict[str, np.ndarray], slots: int) -> None:
         """Merge entries into layer ``name``: entry j goes to cell ``g[j] % 1024`` of row
-        ``rows[g[j] // 1024]`` (``slots`` = ``len(rows)``); see :func:`_merge_grouped`."""
+        ``rows[g[j] // 1024]`` (``slots`` = ``len(rows)``), in entry order, by the compiled kernels of
+        :mod:`fusion_server.kernels` (one pass; :func:`merge_numpy` is the closed form they replace)."""
+        fields = self.arrays[name]
+        # the kernels do not bound-check: every index and length is checked here, once per call
+        if rows.shape[0] < slots or any(v.shape != g.shape for v in values.values()):
+            raise ValueError(f"{rows.shape[0]} rows for {slots} slots, or values not one per entry")
+        if g.shape[0] and (int(g.min()) < 0 or int(g.max()) >= slots * CELLS_PER_TILE):
+            raise IndexError(f"cell index out of the {slots} slots")
+        if rows.shape[0] and (int(rows.min()) < 0 or int(rows.max()) >= len(self.tiles)):
+            raise IndexError("pool row out of range")
+        if name == SLIP_LAYER:
+            kernels.merge_slip(fields["footholds"], fields["events"], rows, g, values["footholds"], values["events"])
+        else:
+            kernels.merge_stats(fields["n"], fields["mean"], fields["m2"], fields["min"], fields["max"], rows, g,
+                                values["n"], values["mean"], values["m2"], values["min"], values["max"])
+
+    def merge_numpy(self, name: str, rows: IntArray, g: IntArray, values: dict[str, np.ndarray], slots: int) -> None:
+        """:meth:`merge` in numpy's closed form (:func:`_merge_grouped`): the order-free reference the
+        kernels are tested against (equal to 1e-9 relative; counts exact)."""
         _merge_grouped(self.arrays[name], rows, g, values, slots * CELLS_PER_TILE, name == SLIP_LAYER)
 
 

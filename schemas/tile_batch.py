@@ -224,10 +224,128 @@ def decode_tile_batch(payloads: Sequence[Any], cls: TileCls = TileDelta, arena: 
     ``decode_as(payload, cls)`` accepts it, with the same values; else it is listed in ``errors``
     with the WireError ``decode_as`` raises. Raises nothing for bad input. With ``arena`` the layer
     arrays of a batch of more than one chunk live in it (see :class:`DecodeArena`)."""
+    if payloads and set(map(type, payloads)) == {bytes}:
+        return _decode_walked(payloads, cls, arena)
+    return _decode_general(payloads, cls, arena)
+
+
+def _decode_general(payloads: Sequence[Any], cls: TileCls, arena: DecodeArena | None = None) -> TileBatch:
+    """:func:`decode_tile_batch` without the compiled walk: the typed read of each canonical body, the
+    batch checks, ``decode_as`` for any doubt."""
     if len(payloads) <= _CHUNK:
         return _decode_chunk(payloads, cls)
     return _concat([_decode_chunk(payloads[i:i + _CHUNK], cls) for i in range(0, len(payloads), _CHUNK)], _CHUNK,
                    arena)
+
+
+def _decode_walked(payloads: Sequence[bytes], cls: TileCls, arena: DecodeArena | None) -> TileBatch:
+    """:func:`decode_tile_batch` through the compiled walk (:mod:`schemas.wire.walk`): the layers of
+    every payload in canonical form read and checked in one pass, each distinct header judged once by
+    the model (through its group's first payload), seq and t by their extremes; the payloads the walk
+    does not vouch for go through :func:`_decode_general` and join the rows in payload order."""
+    from schemas.wire import walk  # numba: loaded by the one process that decodes batches
+
+    n = len(payloads)
+    lengths = np.fromiter(map(len, payloads), np.int64, n)
+    starts = np.zeros(n + 1, np.int64)
+    np.cumsum(lengths, out=starts[1:])
+    buf = np.frombuffer(b"".join(payloads), np.uint8)
+    ok, seq, t, pos, cells, group, reps = walk.scan(buf, starts)
+    ok &= lengths <= limits.MAX_TILE_BYTES
+    heads: list[tuple[Any, ...] | None] = []
+    for i in reps.tolist():
+        try:
+            heads.append(_ROW(TILE_BODY.decode(payloads[i])))
+        except Exception:  # e.g. a string that is not UTF-8: the general path judges the group
+            heads.append(None)
+    decodable = [g for g, row in enumerate(heads) if row is not None]
+    rows = [heads[g] for g in decodable]
+    bad = _header_doubts(rows, cls, list(zip(*rows, strict=True))) if rows else set()
+    good_group = np.zeros(len(heads), bool)
+    good_group[[g for j, g in enumerate(decodable) if j not in bad]] = True
+    accept = ok & good_group[np.maximum(group, 0)] if len(heads) else np.zeros(n, bool)
+    if accept.any():
+        _check_seq_t(accept, seq, t, heads[int(group[int(np.argmax(accept))])], cls)
+    arrays, total = walk.gather(buf, accept, pos, cells, None if arena is None else arena.take)
+    acc = np.flatnonzero(accept)
+    layers: dict[str, LayerBatch] = {}
+    acc_cells = cells[acc]
+    for j, name in enumerate(walk.LAYER_NAMES):
+        if name in arrays:
+            present = np.flatnonzero(acc_cells[:, j])
+            fields = arrays[name]
+            k = fields.pop("k")
+            layers[name] = LayerBatch(present, segment_offsets(acc_cells[present, j]), k, fields)
+    grp = group[acc]
+    walked = TileBatch(acc.tolist(), *(_per_row([None if h is None else h[c] for h in heads], grp)
+                                       for c in (_MISSION, _AGENT, _EPOCH, _TILE)),
+                       seq[acc].tolist(), t[acc].tolist(),
+                       *(_per_row([None if h is None else h[c] for h in heads], grp) for c in (_RES, _GIA)),
+                       layers, [])
+    if acc.shape[0] == n:
+        return walked
+    doubted = np.flatnonzero(~accept).tolist()
+    rest = _decode_general([payloads[i] for i in doubted], cls)
+    return _interleave(walked, _renumbered(rest, doubted))
+
+
+def _per_row(values: list[Any], group: np.ndarray) -> list[Any]:
+    """``values[group[r]]`` for every row r (one gather of an object array)."""
+    objects = np.empty(len(values), object)
+    for j, value in enumerate(values):
+        objects[j] = value
+    out: list[Any] = objects[group].tolist()
+    return out
+
+
+def _check_seq_t(accept: np.ndarray, seq: np.ndarray, t: np.ndarray, head: tuple[Any, ...] | None,
+                 cls: TileCls) -> None:
+    """Clear ``accept`` where the model refuses a row's seq or t, judged under one accepted header
+    ``head`` by the extremes, as :func:`_header_doubts` does (each is an interval of its own)."""
+    assert head is not None
+    ref = (head[_MISSION], head[_AGENT], head[_EPOCH], head[_TILE], head[_RES], head[_T], head[_GIA])
+    acc = np.flatnonzero(accept)
+    seqs, times = seq[acc], t[acc]
+    if not (_model_accepts(cls, ref, int(seqs.min()), 0.0) and _model_accepts(cls, ref, int(seqs.max()), 0.0)):
+        accept[acc[sorted(_outside(seqs.tolist(), lambda s: _model_accepts(cls, ref, s, 0.0)))]] = False
+    if np.isnan(times).any() or not (_model_accepts(cls, ref, 1, float(times.min()))
+                                     and _model_accepts(cls, ref, 1, float(times.max()))):
+        accept[acc[sorted(_outside(times.tolist(), lambda v: _model_accepts(cls, ref, 1, v)))]] = False
+
+
+def _renumbered(batch: TileBatch, where: list[int]) -> TileBatch:
+    """``batch`` of the payloads ``where`` (its index ``i`` is payload ``where[i]``), in payload numbers."""
+    return TileBatch([where[i] for i in batch.index], batch.mission, batch.agent, batch.epoch, batch.tile,
+                     batch.seq, batch.t, batch.res, batch.gia_support, batch.layers,
+                     [(where[i], err) for i, err in batch.errors], [where[i] for i in batch.slow])
+
+
+def _interleave(a: TileBatch, b: TileBatch) -> TileBatch:
+    """Two batches of disjoint payloads as one, rows in payload order (segments need no order)."""
+    index = a.index + b.index
+    order = sorted(range(len(index)), key=index.__getitem__)
+    new_row = np.empty(len(index), np.int64)
+    new_row[order] = np.arange(len(index))
+
+    def col(name: str) -> list[Any]:
+        both = getattr(a, name) + getattr(b, name)
+        return [both[r] for r in order]
+
+    layers: dict[str, LayerBatch] = {}
+    for name in [*a.layers, *(n for n in b.layers if n not in a.layers)]:
+        have = [(shift, part.layers[name]) for shift, part in ((0, a), (len(a), b)) if name in part.layers]
+        if len(have) == 1:  # one side only (e.g. every doubted payload was rejected): its arrays as they are
+            shift, layer = have[0]
+            layers[name] = LayerBatch(new_row[layer.row + shift], layer.offsets, layer.k, layer.fields)
+            continue
+        layers[name] = LayerBatch(
+            np.concatenate([new_row[layer.row + shift] for shift, layer in have]),
+            segment_offsets(np.concatenate([np.diff(layer.offsets) for _, layer in have])),
+            np.concatenate([layer.k for _, layer in have]),
+            {f: np.concatenate([layer.fields[f] for _, layer in have]) for f in have[0][1].fields})
+    return TileBatch(sorted(index), col("mission"), col("agent"), col("epoch"), col("tile"), col("seq"), col("t"),
+                     col("res"), col("gia_support"), layers, sorted(a.errors + b.errors, key=lambda e: e[0]),
+                     sorted(a.slow + b.slow))
 
 
 def _concat(parts: list[TileBatch], step: int, arena: DecodeArena | None = None) -> TileBatch:
