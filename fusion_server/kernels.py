@@ -27,6 +27,7 @@ import numpy as np
 from numba import njit
 
 from schemas.geometry import CELLS_PER_TILE
+from schemas.wire import walk
 
 __all__ = ["merge_slip", "merge_stats", "warm"]
 
@@ -37,7 +38,9 @@ _K_MASK = CELLS_PER_TILE - 1
 @njit(cache=True, nogil=True)
 def merge_stats(n_arr: Any, mean_arr: Any, m2_arr: Any, min_arr: Any, max_arr: Any, rows: Any, g: Any,
                 n_e: Any, mean_e: Any, m2_e: Any, min_e: Any, max_e: Any) -> None:  # pragma: no cover (compiled)
-    """Merge entry ``j`` into cell ``g[j] & 1023`` of pool row ``rows[g[j] >> 10]``, for every j in order."""
+    """Merge entry ``j`` into cell ``g[j] & 1023`` of pool row ``rows[g[j] >> 10]``, for every j in
+    order. (Grouping the entries by slot first, to keep one contribution's rows in cache, was tried:
+    at 64 contributions the grouping cost more than it saved, 26 against 19 ns an entry.)"""
     for j in range(g.shape[0]):
         r = rows[g[j] >> _K_BITS]
         c = g[j] & _K_MASK
@@ -75,8 +78,9 @@ def merge_slip(footholds: Any, events: Any, rows: Any, g: Any, footholds_e: Any,
 
 def warm() -> float:
     """Compile (or load from the cache) the specialisations the ingest uses: the wire's dtypes, and
-    the int64/float64 of already-decoded models. Returns the seconds it took."""
+    the int64/float64 of already-decoded models, and the decoder's walk. Returns the seconds it took."""
     t0 = time.perf_counter()
+    walk.warm()
     rows = np.zeros(1, np.int64)
     g = np.zeros(1, np.int64)
     pool = {f: np.zeros((1, CELLS_PER_TILE), np.int64 if f == "n" else np.float64)

@@ -428,3 +428,20 @@ def gather(buf: np.ndarray, accept: np.ndarray, pos: np.ndarray, cells: np.ndarr
             arrays[name] = fields
     _gather(buf, accept, pos, cells, WIDTHS, _FIELD_BASE, tuple(outs))
     return arrays, total
+
+
+def warm() -> None:
+    """Compile (or load from the cache) both passes, on one delta with every layer."""
+    from schemas.cellstats import CellStats
+    from schemas.messages import TileDelta
+    from schemas.wire.message import encode
+
+    k = np.array([0, 1], np.int64)
+    stats = CellStats(np.ones(2, np.int64), np.zeros(2), np.zeros(2), np.zeros(2), np.zeros(2))
+    delta = TileDelta(mission="warm", agent="warm", epoch=1, tile=(0, 0), res=0.25, seq=1, t=0.0,
+                      layers={name: StatsLayer.from_cellstats(k, stats) for name in limits.STATS_LAYERS},
+                      slip=SlipLayer(k=k.astype("<u2"), footholds=np.ones(2, "<u4"), events=np.zeros(2, "<u4")))
+    payload = encode(delta)
+    buf = np.frombuffer(payload, np.uint8)
+    ok, _seq, _t, pos, cells, _group, _reps = scan(buf, np.array([0, len(payload)], np.int64))
+    gather(buf, ok, pos, cells)
