@@ -25,6 +25,8 @@ from schemas.messages import TileDelta, TileState
 from schemas.wire.canonical import LAYERS_STRUCT, TILE_BODY
 from schemas.wire.layer_batch import (
     LayerBatch,
+    _bad_segments,
+    _cells_ok,
     LayerFields,
     LayerShape,
     assemble_layers,
@@ -240,7 +242,8 @@ def _decode_general(payloads: Sequence[Any], cls: TileCls, arena: DecodeArena | 
 
 def _decode_walked(payloads: Sequence[bytes], cls: TileCls, arena: DecodeArena | None) -> TileBatch:
     """:func:`decode_tile_batch` through the compiled walk (:mod:`schemas.wire.walk`): the layers of
-    every payload in canonical form read and checked in one pass, each distinct header judged once by
+    every payload in canonical form read in one pass and checked by a few numpy calls per layer (the
+    batch's, not the payload's), each distinct header judged once by
     the model (through its group's first payload), seq and t by their extremes; the payloads the walk
     does not vouch for go through :func:`_decode_general` and join the rows in payload order."""
     from schemas.wire import walk  # numba: loaded by the one process that decodes batches
@@ -266,16 +269,14 @@ def _decode_walked(payloads: Sequence[bytes], cls: TileCls, arena: DecodeArena |
     accept = ok & good_group[np.maximum(group, 0)] if len(heads) else np.zeros(n, bool)
     if accept.any():
         _check_seq_t(accept, seq, t, heads[int(group[int(np.argmax(accept))])], cls)
-    arrays, total = walk.gather(buf, accept, pos, cells, None if arena is None else arena.take)
-    acc = np.flatnonzero(accept)
-    layers: dict[str, LayerBatch] = {}
-    acc_cells = cells[acc]
-    for j, name in enumerate(walk.LAYER_NAMES):
-        if name in arrays:
-            present = np.flatnonzero(acc_cells[:, j])
-            fields = arrays[name]
-            k = fields.pop("k")
-            layers[name] = LayerBatch(present, segment_offsets(acc_cells[present, j]), k, fields)
+    while True:
+        arrays, _total = walk.gather(buf, accept, pos, cells, None if arena is None else arena.take)
+        acc = np.flatnonzero(accept)
+        acc_cells = cells[acc]
+        layers, bad_rows = _walked_layers(walk.LAYER_NAMES, arrays, acc_cells)
+        if not bad_rows:
+            break
+        accept[acc[bad_rows]] = False  # rare: a layer rule broken; the general path names it
     grp = group[acc]
     walked = TileBatch(acc.tolist(), *(_per_row([None if h is None else h[c] for h in heads], grp)
                                        for c in (_MISSION, _AGENT, _EPOCH, _TILE)),
@@ -287,6 +288,28 @@ def _decode_walked(payloads: Sequence[bytes], cls: TileCls, arena: DecodeArena |
     doubted = np.flatnonzero(~accept).tolist()
     rest = _decode_general([payloads[i] for i in doubted], cls)
     return _interleave(walked, _renumbered(rest, doubted))
+
+
+def _walked_layers(names: tuple[str, ...], arrays: dict[str, dict[str, np.ndarray]], cells: np.ndarray
+                   ) -> tuple[dict[str, LayerBatch], list[int]]:
+    """The gathered layers as LayerBatches (``cells[r, j]``: cells of layer ``names[j]`` in row r), and
+    the rows breaking a layer rule (``k`` strictly increasing and < 1024, counts >= 1, floats finite),
+    checked over each whole layer in a few numpy calls (:func:`_cells_ok`)."""
+    layers: dict[str, LayerBatch] = {}
+    bad: set[int] = set()
+    for j, name in enumerate(names):
+        if name not in arrays:
+            continue
+        present = np.flatnonzero(cells[:, j])
+        fields = dict(arrays[name])
+        k = fields.pop("k")
+        offsets = segment_offsets(cells[present, j])
+        checks = () if name == limits.SLIP_LAYER else tuple(fields[f] for f in ("n", "mean", "m2", "min", "max"))
+        if _cells_ok(k, offsets, checks):
+            layers[name] = LayerBatch(present, offsets, k, fields)
+        else:
+            bad.update(present[_bad_segments(k, offsets, checks)].tolist())
+    return layers, sorted(bad)
 
 
 def _per_row(values: list[Any], group: np.ndarray) -> list[Any]:

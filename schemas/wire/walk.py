@@ -7,8 +7,9 @@ payload of a batch straight from their concatenation, in two compiled passes:
 1. :func:`scan` checks each payload's *canonical* form — what ``encode`` writes: a 12-entry map with
    the keys in encode's order, ``seq`` an integer, ``t`` a float64, ``layers`` a map of distinct known
    layer names, each a map of exactly its fields in DTYPES order, each a ``bin`` as long as its cells
-   (1..1024) need — and the layer rules (``k`` strictly increasing and < 1024, counts >= 1, floats
-   finite). It returns seq and t, where each layer's fields sit, and a group per distinct *header*
+   (1..1024) need. (The layer rules on the values — ``k`` strictly increasing and < 1024, counts
+   >= 1, floats finite — are the caller's, over the gathered arrays: numpy does them faster than a
+   walk over unaligned bytes.) It returns seq and t, where each layer's fields sit, and a group per distinct *header*
    (the bytes of every field but seq, t and the layers, compared byte for byte: the deltas of one
    contribution share it), so the caller judges one header per group with the model.
 2. :func:`gather` copies the layer fields of the payloads the caller accepted into one buffer, layer
@@ -163,50 +164,6 @@ def _f8(buf: Any, p: int, tmp: Any) -> float:  # pragma: no cover
     return tmp.view(np.float64)[0]
 
 
-# ---- the layer rules on little-endian wire bytes --------------------------------------------------------
-
-@njit(cache=True)
-def _k_ok(buf: Any, p: int, cells: int) -> bool:  # pragma: no cover
-    """``k`` (u2) strictly increasing and below 1024 (unsigned indices: no wraparound test per read)."""
-    prev = np.int64(-1)
-    q = np.uint64(p)
-    for _ in range(cells):
-        k = np.int64(buf[q]) | (np.int64(buf[q + np.uint64(1)]) << 8)
-        if k <= prev or k >= _MAX_CELLS:
-            return False
-        prev = k
-        q += np.uint64(2)
-    return True
-
-
-@njit(cache=True)
-def _counts_ok(buf: Any, p: int, cells: int) -> bool:  # pragma: no cover
-    """Every u4 count >= 1."""
-    zero = 0
-    base = np.uint64(p)
-    for j in range(np.uint64(cells)):
-        q = base + np.uint64(4) * j
-        zero += (buf[q] | buf[q + np.uint64(1)] | buf[q + np.uint64(2)] | buf[q + np.uint64(3)]) == 0
-    return zero == 0
-
-
-@njit(cache=True)
-def _finite(buf: Any, p: int, cells: int, width: int) -> bool:  # pragma: no cover
-    """Every little-endian float (f8 or f4) finite: its exponent bits not all set."""
-    bad = 0
-    base = np.uint64(p)
-    w = np.uint64(width)
-    if width == 8:
-        for j in range(np.uint64(cells)):
-            q = base + w * j
-            bad += ((buf[q + np.uint64(7)] & 0x7F) == 0x7F) & ((buf[q + np.uint64(6)] & 0xF0) == 0xF0)
-    else:
-        for j in range(np.uint64(cells)):
-            q = base + w * j
-            bad += ((buf[q + np.uint64(3)] & 0x7F) == 0x7F) & ((buf[q + np.uint64(2)] & 0x80) == 0x80)
-    return bad == 0
-
-
 @njit(cache=True)
 def _layers(buf: Any, p: int, end: int, i: int, pos: Any, cells: Any, names: Any, names_off: Any,
             fields: Any, fields_off: Any, field_base: Any, nfields: Any, widths: Any) -> int:  # pragma: no cover
@@ -250,14 +207,6 @@ def _layers(buf: Any, p: int, end: int, i: int, pos: Any, cells: Any, names: Any
                 return -1
             pos[i, found, f] = start
             p = start + length
-        start = pos[i, found, 0]
-        if not _k_ok(buf, start, n_cells):
-            return -1
-        if nf == 6:  # a CellStats layer: k, n, mean, m2 (f8), min, max (f4)
-            if not (_counts_ok(buf, pos[i, found, 1], n_cells) and _finite(buf, pos[i, found, 2], n_cells, 8)
-                    and _finite(buf, pos[i, found, 3], n_cells, 8) and _finite(buf, pos[i, found, 4], n_cells, 4)
-                    and _finite(buf, pos[i, found, 5], n_cells, 4)):
-                return -1
         cells[i, found] = n_cells
     return p
 
