@@ -25,10 +25,10 @@ from schemas.messages import TileDelta, TileState
 from schemas.wire.canonical import LAYERS_STRUCT, TILE_BODY
 from schemas.wire.layer_batch import (
     LayerBatch,
-    _bad_segments,
-    _cells_ok,
     LayerFields,
     LayerShape,
+    _bad_segments,
+    _cells_ok,
     assemble_layers,
     assemble_struct_layers,
     group_by_shape,
@@ -262,7 +262,7 @@ def _decode_walked(payloads: Sequence[bytes], cls: TileCls, arena: DecodeArena |
         except Exception:  # e.g. a string that is not UTF-8: the general path judges the group
             heads.append(None)
     decodable = [g for g, row in enumerate(heads) if row is not None]
-    rows = [heads[g] for g in decodable]
+    rows = [row for row in heads if row is not None]
     bad = _header_doubts(rows, cls, list(zip(*rows, strict=True))) if rows else set()
     good_group = np.zeros(len(heads), bool)
     good_group[[g for j, g in enumerate(decodable) if j not in bad]] = True
@@ -278,11 +278,12 @@ def _decode_walked(payloads: Sequence[bytes], cls: TileCls, arena: DecodeArena |
             break
         accept[acc[bad_rows]] = False  # rare: a layer rule broken; the general path names it
     grp = group[acc]
-    walked = TileBatch(acc.tolist(), *(_per_row([None if h is None else h[c] for h in heads], grp)
-                                       for c in (_MISSION, _AGENT, _EPOCH, _TILE)),
-                       seq[acc].tolist(), t[acc].tolist(),
-                       *(_per_row([None if h is None else h[c] for h in heads], grp) for c in (_RES, _GIA)),
-                       layers, [])
+
+    def column(c: int) -> list[Any]:
+        return _per_row([None if h is None else h[c] for h in heads], grp)
+
+    walked = TileBatch(acc.tolist(), column(_MISSION), column(_AGENT), column(_EPOCH), column(_TILE),
+                       seq[acc].tolist(), t[acc].tolist(), column(_RES), column(_GIA), layers, [])
     if acc.shape[0] == n:
         return walked
     doubted = np.flatnonzero(~accept).tolist()

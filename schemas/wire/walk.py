@@ -45,7 +45,8 @@ WIDTHS = np.zeros((len(LAYER_NAMES), _MAX_FIELDS), np.int64)
 for _l, _name in enumerate(LAYER_NAMES):
     for _f, _dtype in enumerate((SlipLayer if _name == limits.SLIP_LAYER else StatsLayer).DTYPES.values()):
         WIDTHS[_l, _f] = np.dtype(_dtype).itemsize
-_DTYPES = {name: tuple((f, np.dtype(d)) for f, d in (SlipLayer if name == limits.SLIP_LAYER else StatsLayer).DTYPES.items())
+_DTYPES = {name: tuple((f, np.dtype(d)) for f, d in
+                       (SlipLayer if name == limits.SLIP_LAYER else StatsLayer).DTYPES.items())
            for name in LAYER_NAMES}
 _NFIELDS = np.array([len(_FIELDS[name]) for name in LAYER_NAMES], np.int64)
 _SLIP = LAYER_NAMES.index(limits.SLIP_LAYER)
@@ -71,7 +72,7 @@ _MAX_CELLS = limits.MAX_CELLS_PER_LAYER
 # ---- msgpack items (positions in ``buf``; a return of -1 = not in the expected form) -----------------
 
 @njit(cache=True, inline="always")
-def _match(buf: Any, p: int, end: int, tokens: Any, lo: int, hi: int) -> int:  # pragma: no cover
+def _match(buf: Any, p: Any, end: Any, tokens: Any, lo: Any, hi: Any) -> Any:  # pragma: no cover
     """``p`` past the token ``tokens[lo:hi]`` if it is there, else -1."""
     if p + hi - lo > end:
         return -1
@@ -82,16 +83,16 @@ def _match(buf: Any, p: int, end: int, tokens: Any, lo: int, hi: int) -> int:  #
 
 
 @njit(cache=True, inline="always")
-def _be(buf: Any, p: int, size: int) -> int:  # pragma: no cover
+def _be(buf: Any, p: Any, size: Any) -> Any:  # pragma: no cover
     """An unsigned big-endian integer of ``size`` bytes (<= 7, or 8 below 2**63)."""
-    v = 0
+    v = np.int64(0)
     for j in range(size):
         v = (v << 8) | np.int64(buf[p + j])
     return v
 
 
 @njit(cache=True)
-def _int(buf: Any, p: int, end: int) -> tuple[int, int]:  # pragma: no cover
+def _int(buf: Any, p: Any, end: Any) -> Any:  # pragma: no cover
     """``(position after, value)`` of a msgpack integer (any width, value within int64), or (-1, 0)."""
     if p >= end:
         return -1, 0
@@ -120,7 +121,7 @@ def _int(buf: Any, p: int, end: int) -> tuple[int, int]:  # pragma: no cover
 
 
 @njit(cache=True)
-def _str(buf: Any, p: int, end: int) -> int:  # pragma: no cover
+def _str(buf: Any, p: Any, end: Any) -> Any:  # pragma: no cover
     """Position after a msgpack str (any width), or -1."""
     if p >= end:
         return -1
@@ -138,7 +139,7 @@ def _str(buf: Any, p: int, end: int) -> int:  # pragma: no cover
 
 
 @njit(cache=True)
-def _bin(buf: Any, p: int, end: int) -> tuple[int, int]:  # pragma: no cover
+def _bin(buf: Any, p: Any, end: Any) -> Any:  # pragma: no cover
     """``(data start, data length)`` of a msgpack bin, or (-1, 0)."""
     if p >= end:
         return -1, 0
@@ -155,7 +156,7 @@ def _bin(buf: Any, p: int, end: int) -> tuple[int, int]:  # pragma: no cover
 
 
 @njit(cache=True)
-def _f8(buf: Any, p: int, tmp: Any) -> float:  # pragma: no cover
+def _f8(buf: Any, p: Any, tmp: Any) -> Any:  # pragma: no cover
     """The big-endian float64 at ``p`` (msgpack's), through a one-element scratch array."""
     v = np.uint64(0)
     for j in range(8):
@@ -165,8 +166,8 @@ def _f8(buf: Any, p: int, tmp: Any) -> float:  # pragma: no cover
 
 
 @njit(cache=True)
-def _layers(buf: Any, p: int, end: int, i: int, pos: Any, cells: Any, names: Any, names_off: Any,
-            fields: Any, fields_off: Any, field_base: Any, nfields: Any, widths: Any) -> int:  # pragma: no cover
+def _layers(buf: Any, p: Any, end: Any, i: Any, pos: Any, cells: Any, names: Any, names_off: Any,
+            fields: Any, fields_off: Any, field_base: Any, nfields: Any, widths: Any) -> Any:  # pragma: no cover
     """Walk a ``layers`` map into ``pos[i]`` / ``cells[i]``; position after it, or -1."""
     if p >= end:
         return -1
@@ -310,7 +311,7 @@ def _group(buf: Any, spans: Any, ok: Any, group: Any) -> Any:  # pragma: no cove
 
 
 @njit(cache=True)
-def _same_header(buf: Any, spans: Any, a: int, b: int) -> bool:  # pragma: no cover
+def _same_header(buf: Any, spans: Any, a: Any, b: Any) -> Any:  # pragma: no cover
     for part in (0, 2):
         la = spans[a, part + 1] - spans[a, part]
         if la != spans[b, part + 1] - spans[b, part]:
@@ -323,7 +324,7 @@ def _same_header(buf: Any, spans: Any, a: int, b: int) -> bool:  # pragma: no co
 
 @njit(cache=True, nogil=True)
 def _gather(buf: Any, accept: Any, pos: Any, cells: Any, widths: Any, field_base: Any,
-            outs: Any) -> None:  # pragma: no cover
+            outs: Any) -> Any:  # pragma: no cover
     n, n_layers = cells.shape
     fill = np.zeros(len(outs), np.uint64)
     for i in range(n):

@@ -1,0 +1,181 @@
+"""The compiled walk of canonical tile bodies (schemas/wire/walk.py) that decode_tile_batch takes first:
+it vouches only for what decode_as accepts, with the same values, whatever bytes it is given; what it
+does not vouch for still decodes as decode_as decides (through the general path)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import msgpack
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from schemas import codec, limits
+from schemas.cellstats import CellStats
+from schemas.errors import WireError
+from schemas.messages import SlipLayer, StatsLayer, TileDelta, TileState
+from schemas.wire import walk
+
+TileCls = type[TileDelta] | type[TileState]
+MUTATE = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+
+
+# ---- the agreement check of tests/schemas/test_codec_batch.py (test modules cannot import each other) --
+
+def stats_layer(k: list[int], seed: int = 0) -> StatsLayer:
+    rng = np.random.default_rng(seed)
+    mean = rng.normal(size=len(k))
+    return StatsLayer.from_cellstats(np.asarray(k), CellStats(rng.integers(1, 9, len(k)), mean, rng.random(len(k)),
+                                                              mean - 1.0, mean + 1.0))
+
+
+def slip_layer(k: list[int]) -> SlipLayer:
+    return SlipLayer(k=np.asarray(k, "<u2"), footholds=np.arange(1, len(k) + 1, dtype="<u4"),
+                     events=(np.arange(len(k)) % 2).astype("<u4"))
+
+
+def make_delta(cls: TileCls = TileDelta, **over: Any) -> Any:
+    fields: dict[str, Any] = {
+        "mission": "m", "agent": "a", "epoch": 11, "tile": (0, 0), "res": 0.25, "seq": 1, "t": 1.0,
+        "layers": {"elevation": stats_layer([1, 5, 900]), "cot": stats_layer([3], 1)},
+        "slip": slip_layer([1, 5, 900]),
+    }
+    fields.update(over)
+    return cls(**fields)
+
+
+def body_of(msg: Any) -> dict[str, Any]:
+    return msgpack.unpackb(codec.encode(msg), raw=False)
+
+
+def pack(body: Any) -> bytes:
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def reference(payload: Any, cls: TileCls) -> Any:
+    try:
+        return codec.decode_as(payload, cls)
+    except WireError as err:
+        return err
+
+
+def assert_agrees(payloads: list[Any], cls: TileCls = TileDelta, arena: codec.DecodeArena | None = None
+                  ) -> codec.TileBatch:
+    """The batch decides every payload as decode_as does, with the same values or the same error."""
+    batch = codec.decode_tile_batch(payloads, cls, arena)
+    errors = dict(batch.errors)
+    assert batch.index == sorted(batch.index)
+    assert set(batch.index).isdisjoint(errors) and set(batch.index) | set(errors) == set(range(len(payloads)))
+    rows = {i: r for r, i in enumerate(batch.index)}
+    for i, payload in enumerate(payloads):
+        want = reference(payload, cls)
+        if isinstance(want, WireError):
+            assert i in errors, f"payload {i}: the batch accepted what decode_as rejects ({want})"
+            got = errors[i]
+            assert (got.reason, got.field, str(got)) == (want.reason, want.field, str(want))
+            continue
+        assert i in rows, f"payload {i}: the batch rejected what decode_as accepts ({errors.get(i)})"
+        r = rows[i]
+        assert (batch.mission[r], batch.agent[r], batch.epoch[r], batch.tile[r], batch.seq[r], batch.t[r],
+                batch.res[r], batch.gia_support[r]) == (want.mission, want.agent, want.epoch, tuple(want.tile),
+                                                        want.seq, want.t, want.res, want.gia_support)
+        for name in limits.LAYERS:
+            layer = want.slip if name == limits.SLIP_LAYER else want.layers.get(name)
+            seg = batch.layers[name].segment(r) if name in batch.layers else None
+            if layer is None:
+                assert seg is None
+                continue
+            assert seg is not None
+            for field in type(layer).DTYPES:
+                np.testing.assert_array_equal(seg[field], getattr(layer, field))
+                assert seg[field].dtype == getattr(layer, field).dtype
+    return batch
+
+
+def scan(payloads: list[bytes]) -> tuple[np.ndarray, ...]:
+    starts = np.zeros(len(payloads) + 1, np.int64)
+    np.cumsum([len(p) for p in payloads], out=starts[1:])
+    return walk.scan(np.frombuffer(b"".join(payloads), np.uint8), starts)
+
+
+def canonical(seq: int = 1, **over: Any) -> bytes:
+    return codec.encode(make_delta(seq=seq, **over))
+
+
+def test_the_walk_reads_canonical_bodies_and_groups_them_by_header() -> None:
+    payloads = [canonical(1), canonical(2, t=7.5), canonical(1, agent="b"), canonical(3, layers={})]
+    ok, seq, t, _pos, cells, group, reps = scan(payloads)
+    assert ok.all()
+    assert seq.tolist() == [1, 2, 1, 3] and t.tolist() == [1.0, 7.5, 1.0, 1.0]
+    assert group.tolist() == [0, 0, 1, 0] and reps.tolist() == [0, 2]  # seq, t and layers are not the header
+    names = list(walk.LAYER_NAMES)
+    assert cells[0, names.index("elevation")] == 3 and cells[0, names.index("cot")] == 1
+    assert cells[3, names.index("elevation")] == 0 and cells[3, names.index(limits.SLIP_LAYER)] == 3
+    batch = assert_agrees(payloads)
+    assert batch.slow == []
+
+
+def test_what_the_walk_does_not_vouch_for_goes_the_general_way() -> None:
+    body = msgpack.unpackb(canonical(), raw=False)
+    reordered = msgpack.packb(dict(reversed(list(body.items()))), use_bin_type=True)  # valid, not canonical
+    int_t = msgpack.packb({**body, "t": 2}, use_bin_type=True)  # t as an integer: valid, not a float64
+    layer = msgpack.unpackb(canonical(), raw=False)
+    layer["layers"]["elevation"]["k"] = np.array([5, 1, 900], "<u2").tobytes()  # not increasing: rejected
+    payloads = [reordered, canonical(2), int_t, msgpack.packb(layer, use_bin_type=True), canonical(3)]
+    ok = scan(payloads)[0]
+    assert ok.tolist() == [False, True, False, True, True]  # the walk checks the form; numpy the values
+    batch = assert_agrees(payloads)
+    assert [i for i, _ in batch.errors] == [3]
+    assert batch.index == [0, 1, 2, 4]
+
+
+def with_field(seq: int, key: str, value: Any) -> bytes:
+    """A canonical payload (key order kept) with one header field replaced: the walk reads its form."""
+    body = msgpack.unpackb(canonical(max(seq, 1)), raw=False)
+    body[key] = value
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def test_a_bad_group_header_or_seq_is_judged_by_the_model() -> None:
+    payloads = [canonical(1), with_field(0, "seq", 0), with_field(1, "mission", "bad mission"),
+                with_field(2, "t", float("nan")), with_field(5, "res", -1.0), canonical(3)]
+    assert scan(payloads)[0].all()  # all in canonical form: the model has to refuse them
+    batch = assert_agrees(payloads)
+    assert batch.index == [0, 5] and [i for i, _ in batch.errors] == [1, 2, 3, 4]
+
+
+@MUTATE
+@given(data=st.data())
+def test_any_byte_changed_decides_as_decode_as(data: st.DataObject) -> None:
+    """The walk's safety: flip, drop or insert bytes anywhere in canonical payloads; every payload is
+    still decided exactly as decode_as decides it (the walk may doubt; it must never accept wrongly)."""
+    base = [canonical(1), canonical(2, layers={"giim": stats_layer([0, 1023], 3)}, slip=slip_layer([7]))]
+    payloads = []
+    for payload in base:
+        raw = bytearray(payload)
+        for _ in range(data.draw(st.integers(1, 3))):
+            at = data.draw(st.integers(0, len(raw) - 1))
+            action = data.draw(st.sampled_from(["set", "drop", "insert"]))
+            value = data.draw(st.integers(0, 255))
+            if action == "set":
+                raw[at] = value
+            elif action == "drop":
+                del raw[at]
+            else:
+                raw.insert(at, value)
+        payloads.append(bytes(raw))
+    assert_agrees([*payloads, *base])
+
+
+@settings(max_examples=60, deadline=None)
+@given(n_cells=st.lists(st.integers(0, 40), min_size=5, max_size=5), seq=st.integers(1, 2**40),
+       t=st.floats(-1e9, 1e9), epoch=st.integers(0, 2**40))
+def test_random_canonical_deltas_take_the_walk(n_cells: list[int], seq: int, t: float, epoch: int) -> None:
+    rng = np.random.default_rng(seq % 1000)
+    layers = {name: stats_layer(sorted(rng.choice(1024, c, replace=False).tolist()), c)
+              for name, c in zip(limits.STATS_LAYERS, n_cells, strict=False) if c}
+    slip = slip_layer(sorted(rng.choice(1024, n_cells[-1], replace=False).tolist())) if n_cells[-1] else None
+    payload = codec.encode(make_delta(seq=seq, t=t, epoch=epoch, layers=layers, slip=slip))
+    assert scan([payload])[0].all()
+    assert_agrees([payload, payload])
