@@ -101,7 +101,24 @@ def client_main(base: str, kind: str, total: int, clients: int, extent_m: float,
     latencies: list[float] = []
     errors: list[str] = []
     lock = threading.Lock()
+    retried: list[str] = []
     todo = iter(range(total))
+
+    def send(client: httpx.Client, method: str, path: str, args: Any) -> httpx.Response:
+        """One request, its body read; sent once more (counted in ``retried``) when the connection
+        broke before any answer: a kept-alive connection the server closed as the request went out,
+        seen under heavy load. The latency then covers both attempts."""
+        for attempt in range(2):
+            try:
+                r = client.get(path, params=args) if method == "GET" else client.post(path, json=args)
+                _ = r.content
+                return r
+            except (httpx.ReadError, httpx.RemoteProtocolError) as err:
+                if attempt:
+                    raise
+                with lock:
+                    retried.append(f"{type(err).__name__}: {err}")
+        raise AssertionError("unreachable")
 
     def worker(seed: int) -> None:
         rng = np.random.default_rng(seed)
@@ -113,8 +130,7 @@ def client_main(base: str, kind: str, total: int, clients: int, extent_m: float,
                 method, path, args = request_of(kind, rng, extent_m)
                 t0 = time.perf_counter()
                 try:
-                    r = client.get(path, params=args) if method == "GET" else client.post(path, json=args)
-                    _ = r.content
+                    r = send(client, method, path, args)
                 except httpx.HTTPError as err:
                     with lock:
                         errors.append(f"{type(err).__name__}: {err}")
@@ -131,7 +147,7 @@ def client_main(base: str, kind: str, total: int, clients: int, extent_m: float,
         t.start()
     for t in threads:
         t.join()
-    out.put({"latencies": latencies, "errors": errors, "seconds": time.perf_counter() - t0})
+    out.put({"latencies": latencies, "errors": errors, "retried": retried, "seconds": time.perf_counter() - t0})
 
 
 def run_kind(base: str, kind: str, total: int, clients: int, extent_m: float) -> dict[str, Any]:
@@ -146,7 +162,7 @@ def run_kind(base: str, kind: str, total: int, clients: int, extent_m: float) ->
         raise RuntimeError(f"{kind}: {len(got['errors'])} failed requests, first: {got['errors'][0]}")
     return {"requests": len(ms), "clients": clients, "p50_ms": round(float(np.percentile(ms, 50)), 2),
             "p99_ms": round(float(np.percentile(ms, 99)), 2), "max_ms": round(float(ms.max()), 2),
-            "requests_per_s": round(len(ms) / got["seconds"], 2)}
+            "requests_per_s": round(len(ms) / got["seconds"], 2), "retried": len(got["retried"])}
 
 
 def main(argv: list[str] | None = None) -> int:
