@@ -10,6 +10,7 @@ import msgpack
 import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from import_probe import import_probe, top_level
 
 from schemas import codec, limits
 from schemas.cellstats import CellStats
@@ -179,3 +180,11 @@ def test_random_canonical_deltas_take_the_walk(n_cells: list[int], seq: int, t: 
     payload = codec.encode(make_delta(seq=seq, t=t, epoch=epoch, layers=layers, slip=slip))
     assert scan([payload])[0].all()
     assert_agrees([payload, payload])
+
+
+def test_only_the_walk_loads_numba() -> None:
+    """A scout imports schemas.codec: that must not pay for numba (the walk is imported on first use)."""
+    _, loaded = import_probe("schemas.codec", "schemas.tile_batch", "schemas.messages")
+    assert top_level(loaded, ("numba", "llvmlite")) == []
+    _, loaded = import_probe("schemas.wire.walk")
+    assert "numba" in top_level(loaded, ("numba",))
