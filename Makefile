@@ -10,6 +10,7 @@ $(STAMP): pyproject.toml setup.py
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(BIN)/python -c "from fusion_server import kernels; kernels.warm()"  # numba's compiled cache, once
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -14,8 +14,9 @@ and are widened per entry. The kernels release the GIL (``nogil``): while one me
 threads and the REST handlers of the same process run.
 
 Compiled at first use and cached next to this module (``cache=True``: ``__pycache__``, nothing
-downloaded); :func:`warm` compiles or loads the wire-dtype specialisations at server start so that
-the first delta does not pay for it.
+downloaded); :func:`warm` compiles or loads the wire-dtype specialisations before the ingest thread
+starts, so that the first delta does not pay for it (other dtypes, e.g. a test's int64 counts,
+compile on first use).
 """
 
 from __future__ import annotations
@@ -77,18 +78,18 @@ def merge_slip(footholds: Any, events: Any, rows: Any, g: Any, footholds_e: Any,
 
 
 def warm() -> float:
-    """Compile (or load from the cache) the specialisations the ingest uses: the wire's dtypes, and
-    the int64/float64 of already-decoded models, and the decoder's walk. Returns the seconds it took."""
+    """Compile (or load from the cache) what the ingest uses: the merge at the wire's dtypes (decoded
+    models hold the same arrays) and the decoder's walk. Returns the seconds it took: from the cache
+    1.5 s on the 2-core VM at load 15 (5 s at load 50); compiling 33 s at load 18 (166 s at load 50),
+    which ``make .venv/.installed`` does once."""
     t0 = time.perf_counter()
     walk.warm()
     rows = np.zeros(1, np.int64)
     g = np.zeros(1, np.int64)
     pool = {f: np.zeros((1, CELLS_PER_TILE), np.int64 if f == "n" else np.float64)
             for f in ("n", "mean", "m2", "min", "max")}
-    for dtypes in (("<u4", "<f8", "<f8", "<f4", "<f4"), ("<i8", "<f8", "<f8", "<f8", "<f8")):
-        values = [np.ones(1, d) for d in dtypes]
-        merge_stats(pool["n"], pool["mean"], pool["m2"], pool["min"], pool["max"], rows, g, *values)
+    values = [np.ones(1, d) for d in ("<u4", "<f8", "<f8", "<f4", "<f4")]
+    merge_stats(pool["n"], pool["mean"], pool["m2"], pool["min"], pool["max"], rows, g, *values)
     counts = np.zeros((1, CELLS_PER_TILE), np.int64)
-    for dtype in ("<u4", "<i8"):
-        merge_slip(counts, counts.copy(), rows, g, np.ones(1, dtype), np.ones(1, dtype))
+    merge_slip(counts, counts.copy(), rows, g, np.ones(1, "<u4"), np.ones(1, "<u4"))
     return time.perf_counter() - t0
