@@ -228,16 +228,19 @@ def bench_bare(n: int, agents: int, tiles: int) -> dict[str, Any]:
     endpoint = free_endpoint()
     conf = zenoh.Config.from_json5(zenoh_config_json("router", listen=[endpoint]))
     count = [0]
+    undecodable = [0]
+    last = [0.0]
     finished = threading.Event()
-    stamps: list[float] = []
 
     def on_sample(sample: zenoh.Sample) -> None:
-        msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+        try:
+            msgpack.unpackb(sample.payload.to_bytes(), raw=False)
+        except Exception:  # not one of ours (seen on a machine shared by many test runs): counted
+            undecodable[0] += 1
+            return
         count[0] += 1
-        if count[0] == 1:
-            stamps.append(time.perf_counter())
+        last[0] = time.perf_counter()
         if count[0] >= n:
-            stamps.append(time.perf_counter())
             finished.set()
 
     with zenoh.open(conf) as session:
@@ -248,12 +251,15 @@ def bench_bare(n: int, agents: int, tiles: int) -> dict[str, Any]:
         cpu0 = time.process_time()
         t0 = time.perf_counter()
         go.set()
-        finished.wait(120) or done.wait(10)
-        t1 = stamps[-1] if finished.is_set() else time.perf_counter()
+        if not finished.wait(120):
+            done.wait(10)
+            time.sleep(1.0)  # what is still on its way
+        t1 = last[0] if count[0] else time.perf_counter()  # the last sample received, lost ones or not
         cpu = time.process_time() - cpu0
         proc.join(30)
         sub.undeclare()
     return {"received": count[0], "bare_subscriber_per_s": count[0] / (t1 - t0),
+            "bare_complete": count[0] >= n, "bare_undecodable": undecodable[0],
             "bare_process_cpu_us_per_delta": 1e6 * cpu / max(count[0], 1)}
 
 
