@@ -21,7 +21,6 @@ import time
 from collections import deque
 from collections.abc import Callable
 
-from fusion_server import kernels
 from fusion_server.ingest_batch import BatchOutcome, BatchProcessor, Item, PublishUpdates, ResyncRequest, log
 from fusion_server.registry import Registry
 from fusion_server.settings import FusionSettings
@@ -156,6 +155,8 @@ class Ingest(BatchProcessor):
     def start(self) -> None:
         """Start the thread, once the compiled decode and merge are loaded (so that the first delta
         does not wait for them; the time is logged and counted as ``ingest_jit_warm_ms``)."""
+        from fusion_server import kernels  # numba (seconds to import): only once there is an ingest to run
+
         warm_s = kernels.warm()
         self.registry.counters["ingest_jit_warm_ms"] += int(1000 * warm_s)
         log.info("compiled decode and merge ready in %.2f s", warm_s)

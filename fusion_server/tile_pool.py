@@ -12,7 +12,6 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from fusion_server import kernels
 from schemas.cellstats import CellStats
 from schemas.geometry import CELLS_PER_TILE
 from schemas.limits import SLIP_LAYER, STATS_LAYERS
@@ -174,6 +173,8 @@ class TilePool:
         """Merge entries into layer ``name``: entry j goes to cell ``g[j] % 1024`` of row
         ``rows[g[j] // 1024]`` (``slots`` = ``len(rows)``), in entry order, by the compiled kernels of
         :mod:`fusion_server.kernels` (one pass; :func:`merge_numpy` is the closed form they replace)."""
+        from fusion_server import kernels  # numba: loaded by the first merge (or Ingest.start), not on import
+
         fields = self.arrays[name]
         # the kernels do not bound-check: every index and length is checked here, once per call
         if rows.shape[0] < slots or any(v.shape != g.shape for v in values.values()):

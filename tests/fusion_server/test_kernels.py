@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from import_probe import import_probe, top_level
 
 from fusion_server import kernels
 from fusion_server.tile_pool import STATS_FIELDS, TilePool
@@ -95,3 +96,9 @@ def test_warm_compiles_once_then_costs_little() -> None:
     first = kernels.warm()
     again = kernels.warm()
     assert again <= max(first, 0.5)
+
+
+def test_the_server_loads_numba_only_to_ingest() -> None:
+    """Importing the server (``fusion-server --help``, a start that fails on its store) costs no numba."""
+    _, loaded = import_probe("fusion_server.cli", "fusion_server.service", "fusion_server.tile_pool")
+    assert top_level(loaded, ("numba", "llvmlite")) == []
