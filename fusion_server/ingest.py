@@ -153,6 +153,13 @@ class Ingest(BatchProcessor):
     # ---- thread -------------------------------------------------------------------------------
 
     def start(self) -> None:
+        """Start the thread, once the compiled decode and merge are loaded (so that the first delta
+        does not wait for them; the time is logged and counted as ``ingest_jit_warm_ms``)."""
+        from fusion_server import kernels  # numba (seconds to import): only once there is an ingest to run
+
+        warm_s = kernels.warm()
+        self.registry.counters["ingest_jit_warm_ms"] += int(1000 * warm_s)
+        log.info("compiled decode and merge ready in %.2f s", warm_s)
         self._thread = threading.Thread(target=self._run, name="fusion-ingest", daemon=True)
         self._thread.start()
 
