@@ -19,6 +19,7 @@ import json
 import multiprocessing as mp
 import os
 import queue
+import sys
 import time
 import traceback
 from collections.abc import Sequence
@@ -223,9 +224,10 @@ def _run_pool(todo: Sequence[RunSpec], out: Path, jobs: int, show: bool, label: 
     progress_q = manager.Queue(maxsize=10_000)
     failed: dict[str, str] = {}
     columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn())
+    lines = LineLog(label, total, already) if show and not sys.stdout.isatty() else None
     try:
         with ctx.Pool(processes=min(jobs, len(todo)), maxtasksperchild=1) as pool, \
-                Progress(*columns, disable=not show) as bar:
+                Progress(*columns, disable=not show or lines is not None) as bar:
             overall = bar.add_task(f"{label} (runs)", total=total, completed=already)
             pending = {s.run_id: pool.apply_async(run_one, (s, str(out), progress_q)) for s in todo}
             tasks: dict[str, Any] = {}
@@ -237,6 +239,8 @@ def _run_pool(todo: Sequence[RunSpec], out: Path, jobs: int, show: bool, label: 
                     if rid not in tasks:
                         tasks[rid] = bar.add_task(f"  {rid} (sim s)", total=round(msg["total"]))
                     bar.update(tasks[rid], completed=round(msg["t"]))
+                    if lines is not None:
+                        lines.running(rid, float(msg["t"]), float(msg["total"]))
                 for rid, res in pending.items():
                     if rid not in finished and res.ready():
                         finished.add(rid)
@@ -245,8 +249,41 @@ def _run_pool(todo: Sequence[RunSpec], out: Path, jobs: int, show: bool, label: 
                             failed[rid] = summary["error"]
                             print(f"run {rid} failed: {summary['error']}\n{summary.get('traceback', '')}")
                         bar.advance(overall)
+                        if lines is not None:
+                            lines.finished(rid, rid in failed)
                         if rid in tasks:
                             bar.remove_task(tasks.pop(rid))
     finally:
         manager.shutdown()
     return failed
+
+
+class LineLog:
+    """Progress as plain timestamped lines, for output that is not a terminal (a log file): a live bar
+    there would print nothing until the end. One line per finished run, and one per running run at
+    most every ``every_s`` seconds of wall time."""
+
+    def __init__(self, label: str, total: int, already: int, every_s: float = 60.0,
+                 out: Any = None) -> None:
+        self.label, self.total, self.done, self.every_s = label, total, already, every_s
+        self.out = out if out is not None else sys.stdout
+        self.started: dict[str, float] = {}
+        self.last_line: dict[str, float] = {}
+
+    def _print(self, text: str) -> None:
+        print(f"{time.strftime('%H:%M:%S')} {self.label}: {text}", file=self.out, flush=True)
+
+    def running(self, run_id: str, t_s: float, total_s: float) -> None:
+        now = time.monotonic()
+        if run_id not in self.started:
+            self.started[run_id] = self.last_line[run_id] = now
+            self._print(f"{run_id} started ({self.done}/{self.total} runs done)")
+        elif now - self.last_line[run_id] >= self.every_s:
+            self.last_line[run_id] = now
+            self._print(f"{run_id} at {t_s:.0f}/{total_s:.0f} sim s, {now - self.started[run_id]:.0f} s wall")
+
+    def finished(self, run_id: str, failed: bool) -> None:
+        self.done += 1
+        wall = time.monotonic() - self.started.get(run_id, time.monotonic())
+        self._print(f"{run_id} {'FAILED' if failed else 'finished'} after {wall:.0f} s wall "
+                    f"({self.done}/{self.total} runs done)")

@@ -251,3 +251,29 @@ def test_rank_agreement() -> None:
     assert ranks_ascending([3.0, 1.0, 2.0]) == [3, 1, 2]
     assert kendall_w(np.array([[1, 2, 3], [1, 2, 3]])) == pytest.approx(1.0)
     assert kendall_w(np.array([[1, 2, 3], [3, 2, 1]])) == pytest.approx(0.0)
+
+
+def test_line_log_prints_plain_progress_lines() -> None:
+    """Output that is not a terminal (a log file) gets one line per run started and finished, and one per
+    running run at most every ``every_s`` (a rich bar would print nothing there until the end)."""
+    import io
+
+    from sim_fleet.experiments.runs import LineLog
+
+    out = io.StringIO()
+    log = LineLog("ramps (runs)", total=3, already=1, every_s=0.0, out=out)
+    log.running("ramp5-run1", 0.0, 80.0)
+    log.running("ramp5-run1", 40.0, 80.0)
+    log.finished("ramp5-run1", failed=False)
+    log.finished("ramp10-run1", failed=True)
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 4 and all(line.split(" ", 1)[1].startswith("ramps (runs): ") for line in lines)
+    assert "ramp5-run1 started (1/3 runs done)" in lines[0]
+    assert "at 40/80 sim s" in lines[1]
+    assert "finished" in lines[2] and "(2/3 runs done)" in lines[2]
+    assert "ramp10-run1 FAILED" in lines[3] and "(3/3 runs done)" in lines[3]
+    quiet = io.StringIO()
+    slow = LineLog("x", total=1, already=0, every_s=3600.0, out=quiet)
+    slow.running("r", 0.0, 10.0)
+    slow.running("r", 5.0, 10.0)
+    assert len(quiet.getvalue().splitlines()) == 1  # no second line within the hour
