@@ -76,6 +76,14 @@ def mean_ci(s: dict[str, Any], digits: int = 3) -> str:
     return f"{s['mean']:.{digits}g}{ci}"
 
 
+def mean_ci_n(s: dict[str, Any], digits: int = 3) -> str:
+    """``mean [lo, hi] (n=N)``: the 95 % t interval over runs, and how many runs it stands on (one run:
+    no interval). The issue asks for intervals; the sd stays in results.json."""
+    if not s["n"]:
+        return "-"
+    return f"{mean_ci(s, digits)} (n={s['n']})"
+
+
 def claim(holds: bool | None) -> str:
     return "holds" if holds else ("not testable" if holds is None else "does not hold")
 

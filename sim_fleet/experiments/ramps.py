@@ -21,7 +21,7 @@ import numpy as np
 from sim_fleet.evaluate import elevation_score
 from sim_fleet.experiments.cells import Cells, grid_cells
 from sim_fleet.experiments.options import ExperimentOptions, scout_job
-from sim_fleet.experiments.output import Report, claim, fmt, mean_sd, write_outputs
+from sim_fleet.experiments.output import Report, claim, fmt, mean_ci_n, write_outputs
 from sim_fleet.experiments.runs import RunRecord, RunSpec, run_all
 from sim_fleet.experiments.stats import nanmean, summarize, welch_greater
 from sim_fleet.terrains.planar import RAMP_PLATFORM_M, RAMP_RUN_M
@@ -212,11 +212,12 @@ def _report(opts: ExperimentOptions, design: Design, records: dict[str, RunRecor
     rep = Report(f"ramps (paper Fig. 3): {opts.size}, state estimate {opts.state_estimate}")
     rep.para(f"Runs per angle: {design.runs_per_angle}, at {', '.join(f'{a:g}°' for a in design.angles_deg)}, "
              f"route {design.route}, {design.duration_s:g} s at most, fresh grid per run, {RES_M:g} m cells. "
-             "Segment statistics: mean of the cells' means within 1 m of the route, then mean ± sd over runs.")
+             "Segment statistics: mean of the cells' means within 1 m of the route, then the mean over runs "
+             "with its 95 % t interval [lo, hi].")
     rep.heading("Elevation RMSE against the truth")
     rep.para("Runs whose scout fell are left out of every mean and claim, and listed with their RMSE.")
     rep.table(["angle", "RMSE (m), ours", "paper (0.4 m grid)", "fell (excluded)"],
-              [[f"{a}°", mean_sd(v["rmse_m"], 3), PAPER["rmse_m"],
+              [[f"{a}°", mean_ci_n(v["rmse_m"], 3), PAPER["rmse_m"],
                 "; ".join(f"{r} after {records[r].summary['distance_m']:.1f} m, RMSE {per_run[r]['rmse_m']:.3f} m"
                           for r in v["fell"]) or "-"] for a, v in by_angle.items()])
     rep.heading("Per-segment layer statistics")
@@ -224,8 +225,8 @@ def _report(opts: ExperimentOptions, design: Design, records: dict[str, RunRecor
     for a, v in by_angle.items():
         for seg in SEGMENTS:
             s = v["segments"][seg]
-            rows.append([f"{a}°", seg, mean_sd(s["elevation"]), mean_sd(s["cot"]), mean_sd(s["giim"]),
-                         mean_sd(s["giam"]), mean_sd(s["slip_rate"])])
+            rows.append([f"{a}°", seg, mean_ci_n(s["elevation"]), mean_ci_n(s["cot"]), mean_ci_n(s["giim"]),
+                         mean_ci_n(s["giam"]), mean_ci_n(s["slip_rate"])])
     rep.table(["angle", "segment", "elevation (m)", "CoT", "GIIM (rad)", "GIAM (m/s²)", "slip rate"], rows)
     rep.heading("The paper's Fig. 3 findings")
     rows = []

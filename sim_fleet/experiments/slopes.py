@@ -22,7 +22,7 @@ import numpy as np
 
 from sim_fleet.experiments.cells import grid_cells
 from sim_fleet.experiments.options import ExperimentOptions, scout_job
-from sim_fleet.experiments.output import Report, claim, fmt, mean_sd, write_outputs
+from sim_fleet.experiments.output import Report, claim, fmt, mean_ci_n, write_outputs
 from sim_fleet.experiments.runs import RunRecord, RunSpec, run_all
 from sim_fleet.experiments.stats import fit_minimum, nanmean, polyfit, summarize, welch_greater
 from sim_fleet.terrains.planar import RAMP_PLATFORM_M, RAMP_RUN_M
@@ -202,11 +202,12 @@ def _report(opts: ExperimentOptions, design: Design, by_angle: dict[str, Any], f
             claims: dict[str, Any], per_run: dict[str, Any], fallen: dict[str, Any]) -> Report:
     rep = Report(f"slopes (paper Fig. 4): {opts.size}, state estimate {opts.state_estimate}")
     rep.para(f"Runs per angle: {design.runs_per_angle}, at {', '.join(f'{a:g}°' for a in design.angles_deg)}; "
-             "+ uphill, − downhill (the ramp walked the other way); metrics over the sloped cells.")
+             "+ uphill, − downhill (the ramp walked the other way); metrics over the sloped cells, mean over runs "
+             "with its 95 % t interval [lo, hi].")
     rep.para("Runs whose scout fell are left out of the means, fits and claims (they did not traverse the "
              "slope) and listed in the last column with their values.")
     rep.table(["slope", *[label for _, label in METRICS], "cells per run", "fell (excluded)"],
-              [[f"{a}°", *[mean_sd(v[m]) for m, _ in METRICS],
+              [[f"{a}°", *[mean_ci_n(v[m]) for m, _ in METRICS],
                 fmt(float(np.mean([per_run[r]["cells"] for r in v["runs"]])) if v["runs"] else float("nan")),
                 "; ".join(f"{r}: CoT {fmt(fallen[r]['cot'])}, GIIM {fmt(fallen[r]['giim'])}" for r in v["fell"]) or "-"]
                for a, v in by_angle.items()])

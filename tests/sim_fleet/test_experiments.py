@@ -277,3 +277,12 @@ def test_line_log_prints_plain_progress_lines() -> None:
     slow.running("r", 0.0, 10.0)
     slow.running("r", 5.0, 10.0)
     assert len(quiet.getvalue().splitlines()) == 1  # no second line within the hour
+
+
+def test_mean_ci_n_shows_the_interval_and_the_runs() -> None:
+    from sim_fleet.experiments.output import mean_ci_n
+
+    half = 4.302652729911275 / math.sqrt(3)  # t(0.975, 2)
+    assert mean_ci_n(summarize([1.0, 2.0, 3.0])) == f"2 [{2 - half:.3g}, {2 + half:.3g}] (n=3)"
+    assert mean_ci_n(summarize([5.0])) == "5 (n=1)"  # one run: no interval
+    assert mean_ci_n(summarize([float("nan")])) == "-"
