@@ -146,6 +146,15 @@ def mapping_folder(folder: Path) -> tuple[int, list[LocalGrid]]:
     return int(arg), grids
 
 
+def mapping_team(folder: Path) -> list[dict[str, Any]]:
+    """The mapping team's scouts as their run summary lists them (agent, mission seconds, distance, fell):
+    what the explored map stands on (an empty list when the summary has none)."""
+    scouts = json.loads((Path(folder) / "run_summary.json").read_text()).get("scouts", [])
+    return [{"agent": str(s.get("agent")), "sim_time_s": float(s.get("sim_time_s", float("nan"))),
+             "distance_m": float(s.get("distance_m", float("nan"))), "fell": bool(s.get("fell", False))}
+            for s in scouts]
+
+
 def analyse_seed(seed: int, design: Design, records: dict[str, RunRecord], grids: list[LocalGrid]) -> dict[str, Any]:
     terrain = make_terrain(f"lunar:{seed}")
     box = merged_bbox(grids)
@@ -170,10 +179,12 @@ def analyse_seed(seed: int, design: Design, records: dict[str, RunRecord], grids
 def run(opts: ExperimentOptions, design: Design | None = None) -> dict[str, Any]:
     design = design or Design.for_options(opts)
     mapping = MAPPING
+    team: list[dict[str, Any]] = []
     if opts.mapping_dir is not None:  # the team's map from an exploration (or any run) folder
         seed, explored = mapping_folder(opts.mapping_dir)
         design = Design((seed,), design.routes, design.duration_s, design.segment_m)
         mapping = f"{EXPLORED} ({opts.mapping_dir})"
+        team = mapping_team(opts.mapping_dir)
     outcome = run_all(plan(opts, design, with_mapping=opts.mapping_dir is None), opts, NAME)
     seeds = {str(s): analyse_seed(s, design, outcome.records,
                                   explored if opts.mapping_dir is not None else team_grids(s, design, outcome.records))
@@ -197,8 +208,9 @@ def run(opts: ExperimentOptions, design: Design | None = None) -> dict[str, Any]
         agreement[key] = {"kendall_tau": summarize(taus), "best_route_agrees": summarize(best_same),
                           "seeds": len(taus)}
     results = {"design": design.__dict__, "mapping": mapping, "lane_offset_m": LANE_OFFSET_M,
-               "corridor_m": CORRIDOR_M, "seeds": seeds, "correlation": corr, "rank_agreement": agreement}
-    return write_outputs(NAME, opts, outcome, results, _report(opts, design, seeds, corr, agreement, mapping))
+               "corridor_m": CORRIDOR_M, "seeds": seeds, "correlation": corr, "rank_agreement": agreement,
+               "mapping_team": team}
+    return write_outputs(NAME, opts, outcome, results, _report(opts, design, seeds, corr, agreement, mapping, team))
 
 
 def _plot(opts: ExperimentOptions, seeds: dict[str, Any]) -> Any:
@@ -222,13 +234,18 @@ def _plot(opts: ExperimentOptions, seeds: dict[str, Any]) -> Any:
 
 
 def _report(opts: ExperimentOptions, design: Design, seeds: dict[str, Any], corr: dict[str, Any],
-            agreement: dict[str, Any], mapping: str) -> Report:
+            agreement: dict[str, Any], mapping: str, team: list[dict[str, Any]] | None = None) -> Report:
     rep = Report(f"transfer: the fused map against fresh scouts ({opts.size}, state estimate {opts.state_estimate})")
     how = (f"fixed routes (one scout per candidate on a lane {LANE_OFFSET_M:g} m to its left)"
-           if mapping == MAPPING else mapping)
+           if mapping == MAPPING
+           else f"exploration: the merged grids of the team in `{mapping.removeprefix(EXPLORED).strip().strip('()')}`")
     rep.para(f"Mapping by {how}; fresh scouts walk {', '.join(design.routes)} on lunar seeds "
              f"{', '.join(map(str, design.terrain_seeds))}; pieces of {design.segment_m:g} m, corridor "
              f"{CORRIDOR_M:g} m.")
+    if team:
+        rep.heading("The mapping team")
+        rep.table(["scout", "mission time (s)", "walked (m)", "fell"],
+                  [[t["agent"], fmt(t["sim_time_s"]), fmt(t["distance_m"]), fmt(t["fell"])] for t in team])
     rep.heading("Predicted against experienced, per piece of route")
     rep.table(["metric", "pieces", "Pearson r", "Spearman ρ", "Spearman p"],
               [[label, corr[k]["n"], fmt(corr[k]["pearson_r"]), fmt(corr[k]["spearman_rho"]),

@@ -202,12 +202,17 @@ def test_transfer_takes_a_team_folder(exp_dir: Path, transfer_doc: dict[str, Any
     for rid in ("map0-direct", "map0-via-a"):
         (team / rid).mkdir(parents=True)
         shutil.copy(exp_dir / "transfer" / RUNS_DIR / rid / "grid.npz", team / rid / "grid.npz")
-    (team / "run_summary.json").write_text(json.dumps({"terrain": "lunar:0", "scouts": []}))
+    scouts = [{"agent": "map0-direct", "sim_time_s": 6.0, "distance_m": 1.1, "fell": False},
+              {"agent": "map0-via-a", "sim_time_s": 3.5, "distance_m": 0.6, "fell": True}]
+    (team / "run_summary.json").write_text(json.dumps({"terrain": "lunar:0", "scouts": scouts}))
     out = exp_dir / "transfer-team"
     shutil.copytree(exp_dir / "lunar" / RUNS_DIR, out / RUNS_DIR)
     doc = transfer.run(ExperimentOptions(out=out, size="tiny", jobs=2, progress=False, mapping_dir=team))
     assert doc["ran_now"] == []
     assert doc["results"]["mapping"].startswith(transfer.EXPLORED)
+    assert doc["results"]["mapping_team"] == scouts  # what the explored map stands on, falls included
+    report = (out / "report.md").read_text()
+    assert "The mapping team" in report and "| map0-via-a | 3.5 | 0.6 | yes |" in report
     ours, theirs = doc["results"]["seeds"]["0"], transfer_doc["results"]["seeds"]["0"]
     assert ours["fused_cells"] == theirs["fused_cells"]
     assert json.dumps(ours["routes"]["direct"]["pieces_predicted"]) == \
