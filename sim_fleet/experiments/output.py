@@ -35,10 +35,12 @@ class Report:
         self.lines += ["#" * level + " " + text, ""]
 
     def table(self, header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
-        self.lines.append("| " + " | ".join(header) + " |")
+        """A markdown table; a ``|`` inside a cell (``|a|``, ``|slope|``) is escaped so it does not split
+        the cell."""
+        self.lines.append("| " + " | ".join(_cell(h) for h in header) + " |")
         self.lines.append("|" + "---|" * len(header))
         for row in rows:
-            self.lines.append("| " + " | ".join(fmt(v) for v in row) + " |")
+            self.lines.append("| " + " | ".join(_cell(fmt(v)) for v in row) + " |")
         self.lines.append("")
 
     def figure(self, path: Path, caption: str) -> None:
@@ -46,6 +48,10 @@ class Report:
 
     def text(self) -> str:
         return "\n".join([f"# {self.title}", "", *self.lines])
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")
 
 
 def fmt(value: Any, digits: int = 3) -> str:

@@ -291,3 +291,15 @@ def test_mean_ci_n_shows_the_interval_and_the_runs() -> None:
     assert mean_ci_n(summarize([1.0, 2.0, 3.0])) == f"2 [{2 - half:.3g}, {2 + half:.3g}] (n=3)"
     assert mean_ci_n(summarize([5.0])) == "5 (n=1)"  # one run: no interval
     assert mean_ci_n(summarize([float("nan")])) == "-"
+
+
+def test_report_table_escapes_pipes_in_cells() -> None:
+    """``|slope|`` or ``|a|`` inside a cell must not add columns to the markdown table."""
+    from sim_fleet.experiments.output import Report
+
+    rep = Report("t")
+    rep.table(["claim", "GIAM if |a| = g"], [["at |slope| = 20°", 1.5]])
+    header, _, row = rep.lines[:3]
+    assert header == "| claim | GIAM if \\|a\\| = g |"
+    assert row == "| at \\|slope\\| = 20° | 1.5 |"
+    assert all(line.replace("\\|", "").count("|") == 3 for line in (header, row))
