@@ -35,10 +35,12 @@ class Report:
         self.lines += ["#" * level + " " + text, ""]
 
     def table(self, header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:
-        self.lines.append("| " + " | ".join(header) + " |")
+        """A markdown table; a ``|`` inside a cell (``|a|``, ``|slope|``) is escaped so it does not split
+        the cell."""
+        self.lines.append("| " + " | ".join(_cell(h) for h in header) + " |")
         self.lines.append("|" + "---|" * len(header))
         for row in rows:
-            self.lines.append("| " + " | ".join(fmt(v) for v in row) + " |")
+            self.lines.append("| " + " | ".join(_cell(fmt(v)) for v in row) + " |")
         self.lines.append("")
 
     def figure(self, path: Path, caption: str) -> None:
@@ -46,6 +48,10 @@ class Report:
 
     def text(self) -> str:
         return "\n".join([f"# {self.title}", "", *self.lines])
+
+
+def _cell(text: str) -> str:
+    return text.replace("|", "\\|")
 
 
 def fmt(value: Any, digits: int = 3) -> str:
@@ -74,6 +80,14 @@ def mean_ci(s: dict[str, Any], digits: int = 3) -> str:
     lo, hi = s["ci95"]
     ci = f" [{lo:.{digits}g}, {hi:.{digits}g}]" if math.isfinite(lo) else ""
     return f"{s['mean']:.{digits}g}{ci}"
+
+
+def mean_ci_n(s: dict[str, Any], digits: int = 3) -> str:
+    """``mean [lo, hi] (n=N)``: the 95 % t interval over runs, and how many runs it stands on (one run:
+    no interval). The issue asks for intervals; the sd stays in results.json."""
+    if not s["n"]:
+        return "-"
+    return f"{mean_ci(s, digits)} (n={s['n']})"
 
 
 def claim(holds: bool | None) -> str:

@@ -202,12 +202,17 @@ def test_transfer_takes_a_team_folder(exp_dir: Path, transfer_doc: dict[str, Any
     for rid in ("map0-direct", "map0-via-a"):
         (team / rid).mkdir(parents=True)
         shutil.copy(exp_dir / "transfer" / RUNS_DIR / rid / "grid.npz", team / rid / "grid.npz")
-    (team / "run_summary.json").write_text(json.dumps({"terrain": "lunar:0", "scouts": []}))
+    scouts = [{"agent": "map0-direct", "sim_time_s": 6.0, "distance_m": 1.1, "fell": False},
+              {"agent": "map0-via-a", "sim_time_s": 3.5, "distance_m": 0.6, "fell": True}]
+    (team / "run_summary.json").write_text(json.dumps({"terrain": "lunar:0", "scouts": scouts}))
     out = exp_dir / "transfer-team"
     shutil.copytree(exp_dir / "lunar" / RUNS_DIR, out / RUNS_DIR)
     doc = transfer.run(ExperimentOptions(out=out, size="tiny", jobs=2, progress=False, mapping_dir=team))
     assert doc["ran_now"] == []
     assert doc["results"]["mapping"].startswith(transfer.EXPLORED)
+    assert doc["results"]["mapping_team"] == scouts  # what the explored map stands on, falls included
+    report = (out / "report.md").read_text()
+    assert "The mapping team" in report and "| map0-via-a | 3.5 | 0.6 | yes |" in report
     ours, theirs = doc["results"]["seeds"]["0"], transfer_doc["results"]["seeds"]["0"]
     assert ours["fused_cells"] == theirs["fused_cells"]
     assert json.dumps(ours["routes"]["direct"]["pieces_predicted"]) == \
@@ -251,3 +256,50 @@ def test_rank_agreement() -> None:
     assert ranks_ascending([3.0, 1.0, 2.0]) == [3, 1, 2]
     assert kendall_w(np.array([[1, 2, 3], [1, 2, 3]])) == pytest.approx(1.0)
     assert kendall_w(np.array([[1, 2, 3], [3, 2, 1]])) == pytest.approx(0.0)
+
+
+def test_line_log_prints_plain_progress_lines() -> None:
+    """Output that is not a terminal (a log file) gets one line per run started and finished, and one per
+    running run at most every ``every_s`` (a rich bar would print nothing there until the end)."""
+    import io
+
+    from sim_fleet.experiments.runs import LineLog
+
+    out = io.StringIO()
+    log = LineLog("ramps (runs)", total=3, already=1, every_s=0.0, out=out)
+    log.running("ramp5-run1", 0.0, 80.0)
+    log.running("ramp5-run1", 40.0, 80.0)
+    log.finished("ramp5-run1", failed=False)
+    log.finished("ramp10-run1", failed=True)
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 4 and all(line.split(" ", 1)[1].startswith("ramps (runs): ") for line in lines)
+    assert "ramp5-run1 started (1/3 runs done)" in lines[0]
+    assert "at 40/80 sim s" in lines[1]
+    assert "finished" in lines[2] and "(2/3 runs done)" in lines[2]
+    assert "ramp10-run1 FAILED" in lines[3] and "(3/3 runs done)" in lines[3]
+    quiet = io.StringIO()
+    slow = LineLog("x", total=1, already=0, every_s=3600.0, out=quiet)
+    slow.running("r", 0.0, 10.0)
+    slow.running("r", 5.0, 10.0)
+    assert len(quiet.getvalue().splitlines()) == 1  # no second line within the hour
+
+
+def test_mean_ci_n_shows_the_interval_and_the_runs() -> None:
+    from sim_fleet.experiments.output import mean_ci_n
+
+    half = 4.302652729911275 / math.sqrt(3)  # t(0.975, 2)
+    assert mean_ci_n(summarize([1.0, 2.0, 3.0])) == f"2 [{2 - half:.3g}, {2 + half:.3g}] (n=3)"
+    assert mean_ci_n(summarize([5.0])) == "5 (n=1)"  # one run: no interval
+    assert mean_ci_n(summarize([float("nan")])) == "-"
+
+
+def test_report_table_escapes_pipes_in_cells() -> None:
+    """``|slope|`` or ``|a|`` inside a cell must not add columns to the markdown table."""
+    from sim_fleet.experiments.output import Report
+
+    rep = Report("t")
+    rep.table(["claim", "GIAM if |a| = g"], [["at |slope| = 20°", 1.5]])
+    header, _, row = rep.lines[:3]
+    assert header == "| claim | GIAM if \\|a\\| = g |"
+    assert row == "| at \\|slope\\| = 20° | 1.5 |"
+    assert all(line.replace("\\|", "").count("|") == 3 for line in (header, row))
