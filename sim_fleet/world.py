@@ -12,6 +12,18 @@ from sim_fleet.robots.spec import LUNAR_G, make_robot_spec
 from sim_fleet.terrains.base import Terrain
 from sim_fleet.terrains.mjspec import ROLLING_FRICTION, TORSIONAL_FRICTION, add_terrain_to_spec
 
+NOSLIP_ITERATIONS = 10
+"""Iterations of MuJoCo's noslip post-solver (``opt.noslip_iterations``; MuJoCo's default 0 is off).
+
+Why: MuJoCo's contacts are soft in the tangential direction too, so a loaded stance foot that static
+friction should hold creeps instead: 3.7 mm a stance (median) on ``lunar:7`` and 2.3 mm on flat ground
+(laikago, 500 Hz, the material point's slide of ``sim_fleet.truth``), which leg odometry cannot tell
+from body motion (0.56 m of xy drift in 60 s on ``lunar:7``). The noslip pass re-solves the friction
+rows without the softness, inside the same friction cone: the creep halves (1.4 mm on ``lunar:7``, 1.25
+mm on flat ground, with 10 iterations as with 30), while a foot beyond the cone still slides (on a
+μ = 0.1 patch the median slide stays 41-42 mm a stance). Cost: within the noise of a loaded machine
+(436 vs 444 µs a step). Measured 2026-12-17, docs/estimation.md "Contact physics"."""
+
 
 def add_flat_ground(spec: mujoco.MjSpec, friction: float = 0.8) -> None:
     """A plain plane at z = 0 (used when no terrain object is given)."""
@@ -30,6 +42,7 @@ def make_world_spec(
     ``friction`` is the feet's μ and the ground's where the terrain has no friction field; with a field
     the ground tiles' contact priority makes each contact take the tile's μ (``terrains.mjspec``)."""
     spec = make_robot_spec(name, gravity=gravity, foot_friction=friction)
+    spec.option.noslip_iterations = NOSLIP_ITERATIONS
     if terrain is None:
         add_flat_ground(spec, friction)
     else:
