@@ -23,6 +23,16 @@ rows without the softness, inside the same friction cone: the creep halves (1.4 
 mm on flat ground, with 10 iterations as with 30), while a foot beyond the cone still slides (on a
 μ = 0.1 patch the median slide stays 41-42 mm a stance). Cost: within the noise of a loaded machine
 (436 vs 444 µs a step). Measured 2026-12-17, docs/estimation.md "Contact physics"."""
+CONTACT_SOLREF = (0.01, 1.0)
+"""Every geom's contact ``solref`` (time constant s, damping ratio); MuJoCo's default is (0.02, 1).
+
+Why: with the default spring a walking laikago's feet sink 1.2 mm into the ground (0.5 mm standing) and
+rise back out at up to 4 cm/s in the 50-100 ms after a touchdown: a foot moving while the estimator
+holds it still, a 3.6 mm/s downward bias of the legs' base velocity on flat ground (the height drift).
+With 10 ms the feet sink 0.42 mm walking (0.17 mm standing) and the flat-ground bias is 0.02 mm/s; the
+creep halves again (median 0.68 mm a stance on flat ground). 5 ms (0.09 mm, 0.06 mm/s) was stiffer
+than needed and made the harder touchdowns slide on μ 0.9 ground (3 slips over 2 cm on ``ramp:20``'s
+slope where ``tests/sim_fleet/test_slip_physics.py`` allows 1)."""
 
 
 def add_flat_ground(spec: mujoco.MjSpec, friction: float = 0.8) -> None:
@@ -47,6 +57,8 @@ def make_world_spec(
         add_flat_ground(spec, friction)
     else:
         add_terrain_to_spec(terrain, spec, friction=friction)
+    for geom in spec.geoms:  # priority picks one geom's parameters per contact: every geom gets them
+        geom.solref = list(CONTACT_SOLREF)
     return spec
 
 

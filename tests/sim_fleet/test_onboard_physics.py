@@ -1,6 +1,7 @@
 """Static friction holds a stance foot: with the world's noslip pass (``sim_fleet.world``) a loaded foot
 on flat ground creeps less than with MuJoCo's soft friction alone (the creep that leg odometry cannot tell
-from body motion), and the world carries the option. A real MuJoCo world and controller, 4 s per run."""
+from body motion), and the world carries the option. A real MuJoCo world and controller, 4 s per run. The world's stiffer contact spring (``CONTACT_SOLREF``) is on every geom
+(the contact's parameters are the higher-priority geom's)."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import numpy as np
 
 from sim_fleet.scout import SimScout
 from sim_fleet.truth import concat, truth_stances
-from sim_fleet.world import NOSLIP_ITERATIONS
+from sim_fleet.world import CONTACT_SOLREF, NOSLIP_ITERATIONS
 
 WALK_S = 4.0
 STAND_S = 1.2  # stances starting before this belong to the initial stand and its first step
@@ -29,7 +30,9 @@ def _median_creep_m(noslip_iterations: int | None) -> float:
 
 def test_the_world_holds_stance_feet_with_the_noslip_pass() -> None:
     assert NOSLIP_ITERATIONS > 0
-    assert SimScout(terrain=None).model.opt.noslip_iterations == NOSLIP_ITERATIONS
+    model = SimScout(terrain=None).model
+    assert model.opt.noslip_iterations == NOSLIP_ITERATIONS
+    assert np.array_equal(model.geom_solref, np.tile(CONTACT_SOLREF, (model.ngeom, 1)))
     held, soft = _median_creep_m(None), _median_creep_m(0)
     assert held < 2e-3, held
     assert held < 0.75 * soft, (held, soft)
