@@ -29,6 +29,8 @@ class AttitudeState:
     bias_rps: tuple[float, float, float] = (0.0, 0.0, 0.0)
     gyro_prev_rps: tuple[float, float, float] | None = None
     t_prev_s: float | None = None
+    f_avg_w: tuple[float, float, float] | None = None
+    """Running average of the specific force rotated into the mission frame (``tilt_average_s``)."""
 
 
 def _mul(a: tuple[float, float, float, float], b: tuple[float, float, float, float]
@@ -63,6 +65,7 @@ def integrate_attitude(
     tilt_gate_frac: float,
     still: npt.NDArray[np.bool_] | None = None,
     bias_time_constant_s: float = 0.0,
+    tilt_average_s: float = 0.0,
 ) -> tuple[FloatArray, FloatArray]:
     """Attitudes ``world_R_base`` as (x, y, z, w) quaternions (N, 4) and the gyro bias used (N, 3),
     advancing ``state`` in place.
@@ -72,6 +75,12 @@ def integrate_attitude(
     within ``tilt_gate_frac`` of g; the first frame ever keeps the start attitude. On ``still`` ticks
     (standing: the body does not turn) that also pass the gravity gate, the bias follows the raw gyro
     with ``bias_time_constant_s`` (0: the bias stays as it is).
+
+    With ``tilt_average_s`` > 0 the correction uses, instead of the tick's specific force, its running
+    average in the mission frame (time constant ``tilt_average_s``), gated on that average's norm: the
+    body's accelerations average out over gait cycles, and no phase of the gait is preferred (the
+    instantaneous gate picks the phases where |f| ≈ g, whose horizontal accelerations do not average to
+    zero: a steady pitch error of about 17 mrad on a flat trot with an exact IMU).
     """
     bx, by, bz = state.bias_rps
     q = state.q_xyzw
@@ -82,6 +91,8 @@ def integrate_attitude(
     out_bias = np.empty((n_ticks, 3))
     gate = tilt_gate_frac * gravity_mps2
     learn = bias_time_constant_s > 0.0 and still is not None
+    avg = tilt_average_s > 0.0
+    fa = state.f_avg_w
     still_list = still.tolist() if still is not None and learn else [False] * n_ticks
     rows = zip(t_s.tolist(), gyro_rps.tolist(), acc_mps2.tolist(), still_list, strict=True)
     for i, (t, g, f, standing) in enumerate(rows):
@@ -95,7 +106,25 @@ def integrate_attitude(
             wx = 0.5 * (prev[0] + g[0]) - bx
             wy = 0.5 * (prev[1] + g[1]) - by
             wz = 0.5 * (prev[2] + g[2]) - bz
-            if tilt_gain_per_s > 0.0 and level:
+            if avg:
+                x, y, z, w = q  # f in the mission frame with the current attitude
+                f0 = (1.0 - 2.0 * (y * y + z * z)) * f[0] + 2.0 * (x * y - w * z) * f[1] + 2.0 * (x * z + w * y) * f[2]
+                f1 = 2.0 * (x * y + w * z) * f[0] + (1.0 - 2.0 * (x * x + z * z)) * f[1] + 2.0 * (y * z - w * x) * f[2]
+                f2 = 2.0 * (x * z - w * y) * f[0] + 2.0 * (y * z + w * x) * f[1] + (1.0 - 2.0 * (x * x + y * y)) * f[2]
+                if fa is None:
+                    fa = (f0, f1, f2)
+                else:
+                    a = min(1.0, dt / tilt_average_s)
+                    fa = (fa[0] + a * (f0 - fa[0]), fa[1] + a * (f1 - fa[1]), fa[2] + a * (f2 - fa[2]))
+                fan = math.sqrt(fa[0] * fa[0] + fa[1] * fa[1] + fa[2] * fa[2])
+                if tilt_gain_per_s > 0.0 and abs(fan - gravity_mps2) < gate:
+                    # k·R^T (m̂_w × ẑ): the base-frame rotation that turns the averaged "up" onto ẑ
+                    k = tilt_gain_per_s / fan
+                    cx, cy = k * fa[1], -k * fa[0]
+                    wx += (1.0 - 2.0 * (y * y + z * z)) * cx + 2.0 * (x * y + w * z) * cy
+                    wy += 2.0 * (x * y - w * z) * cx + (1.0 - 2.0 * (x * x + z * z)) * cy
+                    wz += 2.0 * (x * z + w * y) * cx + 2.0 * (y * z - w * x) * cy
+            elif tilt_gain_per_s > 0.0 and level:
                 x, y, z, w = q
                 ex, ey, ez = 2.0 * (x * z - w * y), 2.0 * (y * z + w * x), 1.0 - 2.0 * (x * x + y * y)
                 ux, uy, uz = f[0] / fn, f[1] / fn, f[2] / fn
@@ -111,6 +140,7 @@ def integrate_attitude(
         prev = (g[0], g[1], g[2])
         t_prev = t
     state.q_xyzw, state.bias_rps, state.gyro_prev_rps, state.t_prev_s = q, (bx, by, bz), prev, t_prev
+    state.f_avg_w = fa
     return out, out_bias
 
 

@@ -25,6 +25,12 @@ class EstimatorConfig(BaseModel):
     the foot material at the contact is at rest and the contact point advances as the sphere rolls
     (ω_foot × r·ẑ). ``point``: the foot frame itself is the fixed contact (the baseline that drifts a few
     % of the distance when the feet roll)."""
+    ground_normal: Literal["footholds", "vertical"] = "footholds"
+    """The ground normal of the rolling model: ``footholds``, the least-squares plane through the four
+    latest anchored contact points (world z until each foot has one); ``vertical``, world z. On a slope
+    the contact lies r·n below the sphere centre and the centre rolls with ω_foot × r·n: with world z
+    instead, the legs' base velocity had a z bias of -1.8 mm/s on `lunar:7`'s 8-15° slopes (-0.02 mm/s
+    with the true normal), the main height drift left after the contact physics change."""
     accel_noise_mps2_rthz: float = Field(default=0.01, gt=0)
     """Process noise of the velocity (m/s²/√Hz). Five times the `nominal` accelerometer's white noise
     (2e-3): the propagation error also holds attitude error times g and the accelerometer bias, which
@@ -63,6 +69,12 @@ class EstimatorConfig(BaseModel):
     off. The trot's accelerations pull the measured gravity direction around: on the MuJoCo trot the
     largest roll/pitch error was 34 mrad with 0.5/s and 5 mrad with 0.05/s (a 20 s time constant),
     while a gyro bias b leaves a steady tilt error of only b/k (2 mrad for 1e-4 rad/s)."""
+    tilt_average_s: float = Field(default=1.0, ge=0)
+    """Time constant (s) of the running average of the mission-frame specific force that the roll/pitch
+    correction uses (0: each tick's own reading, gated on its norm). On a flat 20 s trot with an exact
+    IMU the per-tick correction left the pitch 11 mrad off (and drifting towards ~17 mrad): the gate
+    keeps the gait phases where |f| ≈ g, whose forward accelerations do not average out, and 11 mrad
+    turns 0.2 m/s of walking into 2 mm/s of false climb (-1.5 cm of height in 20 s)."""
     tilt_gate_frac: float = Field(default=0.05, gt=0)
     """The accelerometer corrects roll/pitch only while | |f| - g | < this fraction of g (under motion it
     measures more than gravity)."""

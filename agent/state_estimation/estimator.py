@@ -173,7 +173,7 @@ class StateEstimator:
             still = np.asarray(s.contact.all(axis=1) & (np.abs(s.qd) < cfg.still_qd_rps).all(axis=1), dtype=bool)
         quat, bias = integrate_attitude(
             self._attitude, t, s.imu_gyro, s.imu_acc, s.gravity_mps2, cfg.tilt_gain_per_s, cfg.tilt_gate_frac,
-            still, cfg.bias_time_constant_s,
+            still, cfg.bias_time_constant_s, cfg.tilt_average_s,
         )
         world_R_base = rotation_matrices(quat)
         omega_b = s.imu_gyro - bias
@@ -182,7 +182,9 @@ class StateEstimator:
         acc_w = rotate(world_R_base, s.imu_acc)  # (N, 3): rotate's one-vector path
         acc_w[:, 2] -= s.gravity_mps2
         trusted = trusted_feet(self._clock, t, s.contact, cfg.touchdown_blank_s)
-        trace = self._kf.run(t, acc_w, legs.rel_p_w_m, legs.base_v_w_mps, legs.contact_v_w_mps, trusted)
+        slope = cfg.foot_model == "rolling" and cfg.ground_normal == "footholds"
+        trace = self._kf.run(t, acc_w, legs.rel_p_w_m, legs.base_v_w_mps, legs.contact_v_w_mps, trusted,
+                             legs.foot_w_w_rps if slope else None, self.robot.foot_radius_m if slope else None)
         self.t_s = float(t[-1])
         quat = np.where(quat[:, 3:4] < 0.0, -quat, quat)
         return EstimateBatch(

@@ -83,6 +83,10 @@ class LegKalmanFilter:
         """A foot rejected by the gate is not trusted again before this time (a new touchdown blank)."""
         self.t_prev_s: float | None = None
         self.t_supported_s: float | None = None
+        self.normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
+        """Ground normal under the feet (mission frame): the plane through the four latest footholds."""
+        self.footholds = np.full((4, 3), np.nan)
+        """Each foot's latest anchored contact point (mission frame), NaN before its first anchor."""
         self._rv = c.kin_velocity_noise_mps**2
         self._rp = c.kin_position_noise_m**2
         self._h = [_h_matrix(code) for code in range(16)]
@@ -104,9 +108,18 @@ class LegKalmanFilter:
         base_v_w_mps: FloatArray,
         contact_v_w_mps: FloatArray,
         trusted: npt.NDArray[np.bool_],
+        foot_w_w_rps: FloatArray | None = None,
+        foot_radius_m: FloatArray | None = None,
     ) -> KalmanTrace:
-        """Advance over N ticks: (N,) times, (N, 3) accelerations, (N, 4, 3) leg measurements, (N, 4) trust."""
+        """Advance over N ticks: (N,) times, (N, 3) accelerations, (N, 4, 3) leg measurements, (N, 4) trust.
+
+        With ``foot_w_w_rps`` (N, 4, 3: the feet's angular velocities, mission frame) and
+        ``foot_radius_m`` (4,), the leg measurements (made with world z as the ground normal) are
+        corrected tick by tick for the ground normal estimated from the footholds (:meth:`_normal`)."""
         n = len(t_s)
+        slope = foot_w_w_rps is not None and foot_radius_m is not None
+        w_feet = foot_w_w_rps.reshape(n, 12).tolist() if slope and foot_w_w_rps is not None else None
+        radii = foot_radius_m.tolist() if foot_radius_m is not None else [0.0] * 4
         x, P = self.x, self.P
         p_flat = P.reshape(-1)  # a view: the diagonal is p_flat[::19]
         gate, max_gap, rv = self.config.gate_chi2, self.config.max_unsupported_s, self._rv
@@ -138,13 +151,19 @@ class LegKalmanFilter:
         for k in range(n):
             t = ts[k]
             dt = dt_list[k]
+            code = codes[k]
+            v_k = v_legs[k]
+            rel_k = rel_flat[k]
+            if w_feet is not None and self.normal != (0.0, 0.0, 1.0):
+                v_k, rel_k, roll_k = self._slope_terms(self.normal, w_feet[k], radii, v_k, rel_k)
+                if dt > 0.0:
+                    x[6:] += roll_k * dt
             if dt > 0.0:
                 x[0:3] += x[3:6] * dt
                 x += inc[k]
                 P[0:3] += dt * P[3:6]
                 P[:, 0:3] += dt * P[:, 3:6]
                 p_flat[_DIAG] += q_tick[k]
-            code = codes[k]
             held = 0
             if hold:
                 for f in range(4):
@@ -154,7 +173,7 @@ class LegKalmanFilter:
                 hold = any(t < h for h in hold_until)
             acc = 0
             if code:
-                acc, chis = self._gate(code, P, x, v_legs[k], rv, gate)
+                acc, chis = self._gate(code, P, x, v_k, rv, gate)
                 chi_rows.append(chis)
                 if acc == 0 and t_sup is not None and t - t_sup > max_gap:
                     acc = code  # every trusted foot disagrees for too long: the prior is the outlier
@@ -164,9 +183,12 @@ class LegKalmanFilter:
                     hold = reblank > 0.0
                 if acc:
                     t_sup = t
-                    self._update(acc, anchored & acc, v_legs[k], rel_flat[k])
-                    for f in self._feet[acc & ~anchored]:
-                        self._anchor(f, rel_flat[k, 3 * f: 3 * f + 3])
+                    self._update(acc, anchored & acc, v_k, rel_k)
+                    new_feet = self._feet[acc & ~anchored]
+                    for f in new_feet:
+                        self._anchor(f, rel_k[3 * f: 3 * f + 3])
+                    if new_feet and slope:
+                        self.normal = self._normal()
                 anchored = acc
             else:
                 chi_rows.append(no_chi)
@@ -238,11 +260,58 @@ class LegKalmanFilter:
         if self._ticks % 64 == 0:  # rounding makes P drift from symmetry, slowly
             P[...] = 0.5 * (P + P.T)
 
+    @staticmethod
+    def _slope_terms(
+        normal: tuple[float, float, float], w_feet: list[float], radii: list[float], v_legs: list[list[float]],
+        rel_flat: FloatArray,
+    ) -> tuple[list[list[float]], FloatArray, FloatArray]:
+        """The leg measurements with the ground normal ``n`` instead of world z: the contact point is
+        r·n below the sphere centre (not r·ẑ), and the rolling velocity of the centre (the base velocity's
+        term and the contact's advance) is ω_foot × r·n. Returns the velocities, the relative contact
+        positions (12,) and the correction of the contacts' advance (12,)."""
+        nx, ny, nz = normal
+        dz = nz - 1.0
+        v_out: list[list[float]] = []
+        rel = rel_flat.copy()
+        roll = np.empty(12)
+        for f in range(4):
+            r = radii[f]
+            ax, ay, az = r * nx, r * ny, r * dz  # r·(n - ẑ)
+            wx, wy, wz = w_feet[3 * f], w_feet[3 * f + 1], w_feet[3 * f + 2]
+            cx, cy, cz = wy * az - wz * ay, wz * ax - wx * az, wx * ay - wy * ax
+            vf = v_legs[f]
+            v_out.append([vf[0] + cx, vf[1] + cy, vf[2] + cz])
+            rel[3 * f] -= ax
+            rel[3 * f + 1] -= ay
+            rel[3 * f + 2] -= az
+            roll[3 * f: 3 * f + 3] = (cx, cy, cz)
+        return v_out, rel, roll
+
+    def _normal(self) -> tuple[float, float, float]:
+        """Upward unit normal of the least-squares plane z = a + b·x + c·y through the four latest
+        footholds (world z until every foot has one, or if the fit is degenerate or steeper than 45°)."""
+        h = self.footholds
+        if not np.isfinite(h).all():
+            return (0.0, 0.0, 1.0)
+        d = h - h.mean(axis=0)
+        sxx, sxy, syy = float(d[:, 0] @ d[:, 0]), float(d[:, 0] @ d[:, 1]), float(d[:, 1] @ d[:, 1])
+        sxz, syz = float(d[:, 0] @ d[:, 2]), float(d[:, 1] @ d[:, 2])
+        det = sxx * syy - sxy * sxy
+        if det <= 1e-6 * (sxx + syy) ** 2:
+            return (0.0, 0.0, 1.0)
+        b = (sxz * syy - syz * sxy) / det
+        c = (syz * sxx - sxz * sxy) / det
+        if b * b + c * c > 1.0:
+            return (0.0, 0.0, 1.0)
+        norm = math.sqrt(1.0 + b * b + c * c)
+        return (-b / norm, -c / norm, 1.0 / norm)
+
     def _anchor(self, f: int, rel: FloatArray) -> None:
         """Re-initialise contact f from the kinematics: c = p + m, Cov(c, ·) = Cov(p, ·) + R_m."""
         x, P = self.x, self.P
         c = slice(6 + 3 * f, 9 + 3 * f)
         x[c] = x[0:3] + rel
+        self.footholds[f] = x[c]
         P[c, :] = P[0:3, :]
         P[:, c] = P[:, 0:3]
         P[c, c] += self._rp * np.eye(3)

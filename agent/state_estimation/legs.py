@@ -77,6 +77,7 @@ class LegMeasurements:
     rel_p_w_m: FloatArray  # contact point minus base position
     base_v_w_mps: FloatArray  # base velocity if the foot material at the contact is at rest
     contact_v_w_mps: FloatArray  # rolling advance of the contact point over the ground (0 for ``point``)
+    foot_w_w_rps: FloatArray  # the foot link's angular velocity (for the ground-normal correction)
 
 
 def leg_measurements(
@@ -94,13 +95,13 @@ def leg_measurements(
     rotated = rotate(world_R_base, stacked)
     rel, centre_rel_v_w, w_foot = rotated[:, 0:4], rotated[:, 4:8], rotated[:, 8:12]
     if model == "point":
-        return LegMeasurements(rel, -centre_rel_v_w, np.zeros_like(rel))
+        return LegMeasurements(rel, -centre_rel_v_w, np.zeros_like(rel), w_foot)
     r = foot_radius_m[None, :]
     rel[..., 2] -= r
     roll = np.zeros_like(rel)
     roll[..., 0] = r * w_foot[..., 1]  # ω × ẑ = (ω_y, -ω_x, 0)
     roll[..., 1] = -r * w_foot[..., 0]
-    return LegMeasurements(rel, roll - centre_rel_v_w, roll)
+    return LegMeasurements(rel, roll - centre_rel_v_w, roll, w_foot)
 
 
 __all__ = ["FootKinematics", "FootModel", "LegMeasurements", "foot_kinematics", "leg_measurements"]

@@ -1,7 +1,8 @@
 """Static friction holds a stance foot: with the world's noslip pass (``sim_fleet.world``) a loaded foot
 on flat ground creeps less than with MuJoCo's soft friction alone (the creep that leg odometry cannot tell
-from body motion), and the world carries the option. A real MuJoCo world and controller, 4 s per run. The world's stiffer contact spring (``CONTACT_SOLREF``) is on every geom
-(the contact's parameters are the higher-priority geom's)."""
+from body motion), and the world carries the option. A real MuJoCo world and controller, 4 s per run.
+The world's stiffer contact spring (``CONTACT_SOLREF``) is on every geom (the contact's parameters are
+the higher-priority geom's)."""
 
 from __future__ import annotations
 
