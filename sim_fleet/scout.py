@@ -258,7 +258,7 @@ class SimScout:
         e = self.estimator.step_sensors(SensorBatch(
             t_s=np.array([sensors.t_s]), q=sensors.q_rad[None], qd=sensors.qd_radps[None],
             imu_acc=sensors.imu_acc_mps2[None], imu_gyro=sensors.imu_gyro_radps[None],
-            contact=sensors.contact[None], gravity_mps2=self.gravity))
+            contact=sensors.contact[None], gravity_mps2=self.gravity), validate=False)  # its own readings
         return BaseEstimate(pos_m=e.base_p[0], quat_xyzw=e.base_q[0], vel_mps=e.base_v[0], w_b_radps=e.base_w[0])
 
     # -- stepping -----------------------------------------------------------------------------------

@@ -148,9 +148,13 @@ class StateEstimator:
             contact=frames.contact.astype(bool), gravity_mps2=float(frames.gravity),
         ), checked=True)
 
-    def step_sensors(self, sensors: SensorBatch) -> EstimateBatch:
-        """Estimate one batch of raw sensor samples (e.g. a controller's tick, without a ProprioFrames)."""
-        return self._step(sensors, checked=False)
+    def step_sensors(self, sensors: SensorBatch, validate: bool = True) -> EstimateBatch:
+        """Estimate one batch of raw sensor samples (e.g. a controller's tick, without a ProprioFrames).
+
+        ``validate=False`` skips the shape and finiteness checks: for readings the caller made itself
+        (the simulated scout's own sensors, 50 µs a tick); data from outside (a log, a robot stream)
+        is checked, at the boundary."""
+        return self._step(sensors, checked=not validate)
 
     def _step(self, sensors: SensorBatch, checked: bool) -> EstimateBatch:
         """``checked``: the arrays come from a validated ProprioFrames (shapes, finite values, order)."""
