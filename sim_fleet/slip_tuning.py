@@ -86,18 +86,18 @@ RUNS: tuple[SlipRun, ...] = (
     # Tuning: seeds 10-13. Slopes with and without patches (μ below what the stance QP assumes, 0.5),
     # flat ground with a μ 0.1 patch, a lunar field for false detections.
     SlipRun("t-ramp10-up-mu030", "tuning", "ramp:10", "-6,0;6,0", 10, 32.0, FrictionPatch(-4.2, -1.0, -1.8, 1.0, 0.3)),
-    SlipRun("t-ramp15-direct", "tuning", "ramp:15", "direct", 11, 62.0),
+    SlipRun("t-ramp15-direct", "tuning", "ramp:15", "direct", 11, 40.0),
     SlipRun("t-flat-mu010", "tuning", "flat", "direct", 12, 40.0, FrictionPatch(-1.5, -1.0, 1.5, 1.0, 0.1)),
-    SlipRun("t-lunar1-direct", "tuning", "lunar:1", "direct", 13, 50.0),
+    SlipRun("t-lunar1-direct", "tuning", "lunar:1", "direct", 13, 40.0),
     # Validation: seeds 0-7. Patch-free ramp:20 over four seeds (also the slope-versus-flat test), the
     # other slope direction and angles with patches and strips, flat ground, two more lunar fields.
-    *(SlipRun(f"v-ramp20-direct-s{s}", "validation", "ramp:20", "direct", s, 65.0) for s in range(4)),
+    *(SlipRun(f"v-ramp20-direct-s{s}", "validation", "ramp:20", "direct", s, 40.0) for s in range(4)),
     SlipRun("v-ramp10-down-mu030", "validation", "ramp:10", "0,0;6,0", 4, 25.0,
             FrictionPatch(1.8, -1.0, 4.2, 1.0, 0.3)),
     SlipRun("v-ramp15-up-strip-mu020", "validation", "ramp:15", "-6,0;6,0", 5, 32.0,
             FrictionPatch(-3.4, -1.0, -3.0, 1.0, 0.2)),
     SlipRun("v-flat-mu010", "validation", "flat", "direct", 6, 40.0, FrictionPatch(-1.5, -1.0, 1.5, 1.0, 0.1)),
-    SlipRun("v-lunar5-direct", "validation", "lunar:5", "direct", 7, 50.0),
+    SlipRun("v-lunar5-direct", "validation", "lunar:5", "direct", 7, 40.0),
 )
 """The recorded runs (laikago, 0.2 m/s, 500 Hz, friction field on). Tuning and validation seeds are
 disjoint; ``ramp`` and ``flat`` have one friction field whatever the seed (it varies the sensor noise),
@@ -107,12 +107,10 @@ QUICK_RUNS = ("t-ramp10-up-mu030", "t-lunar1-direct", "v-ramp20-direct-s0", "v-f
 SLOPE_TEST_TERRAIN = "ramp:20"
 
 SWEEP: dict[str, dict[str, tuple[Any, ...]]] = {
-    "displacement": {"eps_p_m": (0.0075, 0.01, 0.0125, 0.015, 0.0175, 0.02, 0.025),
-                     "h_mps": (0.02, 0.05, 0.1), "eps_v_percentile": (90.0, 95.0, 98.0),
-                     "touchdown_blank_s": (0.02, 0.05)},
-    "paper": {"eps_p_m": (0.002, 0.004, 0.006, 0.008, 0.01, 0.0125, 0.015),
-              "h_mps": (0.02, 0.05, 0.1), "eps_v_percentile": (90.0, 95.0, 98.0),
-              "touchdown_blank_s": (0.02, 0.05)},
+    "displacement": {"eps_p_m": (0.0075, 0.01, 0.0125, 0.015, 0.0175, 0.02), "h_mps": (0.05, 0.1),
+                     "eps_v_percentile": (90.0, 95.0, 98.0), "touchdown_blank_s": (0.02, 0.05)},
+    "paper": {"eps_p_m": (0.002, 0.004, 0.006, 0.008, 0.01, 0.0125), "h_mps": (0.05, 0.1),
+              "eps_v_percentile": (90.0, 95.0), "touchdown_blank_s": (0.02, 0.05)},
 }
 """The grid each mode is swept over on the tuning runs (every other SlipConfig field at its default)."""
 PREVIOUS: dict[str, dict[str, Any]] = {
@@ -279,19 +277,37 @@ def _recorded(cache: Path, run: SlipRun) -> bool:
     return bool(json.loads(meta.read_text()).get("key") == json.loads(json.dumps(run.key())))
 
 
+def _finish(cache: Path, run: SlipRun, robot: RobotModel) -> bool:
+    """Extract the inputs of a run whose simulation finished (its run folder's summary, truth and log
+    exist) and write its meta; False if it has not finished."""
+    d = run_dir(cache, run)
+    summary_path = d / _agent(run) / "summary.json"
+    log = d / "rec" / f"{_agent(run)}.proprio"
+    if not (summary_path.exists() and truth_path(cache, run).exists() and log.exists()):
+        return False
+    s = json.loads(summary_path.read_text())
+    DetectorInputs.from_frames(read_frames(log), robot).save(d / "inputs.npz")
+    keep = ("sim_time_s", "distance_m", "mean_speed_mps", "fell", "real_time_factor")
+    (d / "meta.json").write_text(json.dumps({"key": run.key(), "summary": {k: s.get(k) for k in keep}}, indent=1))
+    return True
+
+
 def record(cache: Path, runs: Sequence[SlipRun], jobs: int, rerecord: bool = False) -> None:
-    """Simulate every run not yet in the cache (or all with ``rerecord``), then extract its inputs."""
+    """Simulate every run not yet in the cache (or all with ``rerecord``), then extract its inputs (a run
+    simulated earlier whose extraction did not happen, e.g. an interrupted recording, is only extracted)."""
     from sim_fleet.fleet.job import ScoutJob
     from sim_fleet.fleet.pool import run_fleet
     from sim_fleet.terrains.registry import make_terrain
 
-    todo = [r for r in runs if rerecord or not _recorded(cache, r)]
+    robot = RobotModel.load(ROBOT)
+    todo = [r for r in runs if rerecord or not (_recorded(cache, r) or _finish(cache, r, robot))]
     if not todo:
         return
     scout_jobs = []
     for r in todo:
         d = run_dir(cache, r)
         d.mkdir(parents=True, exist_ok=True)
+        (d / "meta.json").unlink(missing_ok=True)
         patches = (r.patch,) if r.patch else ()
         terrain = make_terrain(r.terrain, seed=r.seed, patches=patches)
         scout_jobs.append(ScoutJob(
@@ -299,13 +315,16 @@ def record(cache: Path, runs: Sequence[SlipRun], jobs: int, rerecord: bool = Fal
             duration_s=r.duration_s, seed=r.seed, patches=patches, out_dir=str(d), record_dir=str(d / "rec"),
             stop_at_goal=False, **SENSING,  # type: ignore[arg-type]
         ))
-    summaries = run_fleet(scout_jobs, progress=True, workers=jobs)
+    run_fleet(scout_jobs, progress=True, workers=jobs)
+    for r in todo:
+        if not _finish(cache, r, robot):
+            raise RuntimeError(f"run {r.name} left no summary, truth or log in {run_dir(cache, r)}")
+
+
+def recorded_runs(cache: Path, runs: Sequence[SlipRun]) -> list[SlipRun]:
+    """The runs already in the cache (finishing the extraction of any whose simulation is done)."""
     robot = RobotModel.load(ROBOT)
-    for r, s in zip(todo, summaries, strict=True):
-        d = run_dir(cache, r)
-        DetectorInputs.from_frames(read_frames(d / "rec" / f"{_agent(r)}.proprio"), robot).save(d / "inputs.npz")
-        keep = ("sim_time_s", "distance_m", "mean_speed_mps", "fell", "real_time_factor")
-        (d / "meta.json").write_text(json.dumps({"key": r.key(), "summary": {k: s.get(k) for k in keep}}, indent=1))
+    return [r for r in runs if _recorded(cache, r) or _finish(cache, r, robot)]
 
 
 FALL_MARGIN_S = 2.0
@@ -571,11 +590,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--jobs", type=int, default=2, help="runs simulated at once")
     ap.add_argument("--rerecord", action="store_true", help="simulate every run again (after a physics change)")
     ap.add_argument("--record-only", action="store_true")
+    ap.add_argument("--recorded-only", action="store_true",
+                    help="simulate nothing: tune and score on the runs already in the cache")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     runs = [r for r in RUNS if not args.quick or r.name in QUICK_RUNS]
     args.cache.mkdir(parents=True, exist_ok=True)
-    record(args.cache, runs, args.jobs, args.rerecord)
+    if args.recorded_only:
+        runs = recorded_runs(args.cache, runs)
+    else:
+        record(args.cache, runs, args.jobs, args.rerecord)
     if args.record_only:
         return 0
     result = tune_and_score(args.cache, runs, progress=not args.no_progress)
