@@ -89,6 +89,9 @@ RUNS: tuple[SlipRun, ...] = (
     SlipRun("t-ramp15-direct", "tuning", "ramp:15", "direct", 11, 40.0),
     SlipRun("t-flat-mu010", "tuning", "flat", "direct", 12, 40.0, FrictionPatch(-1.5, -1.0, 1.5, 1.0, 0.1)),
     SlipRun("t-lunar1-direct", "tuning", "lunar:1", "direct", 13, 40.0),
+    # Added after a first scoring: the validation pool is mostly ramp:20's slope, a case the tuning runs
+    # lacked (ramp:15's field gave no slip event); two more seeds of it, disjoint from the validation ones.
+    *(SlipRun(f"t-ramp20-direct-s{s}", "tuning", "ramp:20", "direct", s, 30.0) for s in (10, 11)),
     # Validation: seeds 0-7. Patch-free ramp:20 over four seeds (also the slope-versus-flat test), the
     # other slope direction and angles with patches and strips, flat ground, two more lunar fields.
     *(SlipRun(f"v-ramp20-direct-s{s}", "validation", "ramp:20", "direct", s, 40.0) for s in range(4)),
@@ -107,12 +110,15 @@ QUICK_RUNS = ("t-ramp10-up-mu030", "t-lunar1-direct", "v-ramp20-direct-s0", "v-f
 SLOPE_TEST_TERRAIN = "ramp:20"
 
 SWEEP: dict[str, dict[str, tuple[Any, ...]]] = {
-    "displacement": {"eps_p_m": (0.0075, 0.01, 0.0125, 0.015, 0.0175, 0.02), "h_mps": (0.05, 0.1),
-                     "eps_v_percentile": (90.0, 95.0, 98.0), "touchdown_blank_s": (0.02, 0.05)},
-    "paper": {"eps_p_m": (0.002, 0.004, 0.006, 0.008, 0.01, 0.0125), "h_mps": (0.05, 0.1),
-              "eps_v_percentile": (90.0, 95.0), "touchdown_blank_s": (0.02, 0.05)},
+    "displacement": {"eps_p_m": (0.01, 0.0125, 0.015, 0.0175), "h_mps": (0.1,), "eps_v_percentile": (90.0, 95.0),
+                     "touchdown_blank_s": (0.02, 0.05)},
+    "paper": {"eps_p_m": (0.004, 0.006, 0.008, 0.01), "h_mps": (0.1,), "eps_v_percentile": (90.0, 95.0),
+              "touchdown_blank_s": (0.02,)},
 }
-"""The grid each mode is swept over on the tuning runs (every other SlipConfig field at its default)."""
+"""The grid each mode is swept over on the tuning runs (every other SlipConfig field at its default). It
+is small because the machine it was run on was shared (2 cores, a load of 20-45): a first look on the
+tuning runs over ε_p 7.5-20 mm, h 0.02-0.1 m/s, percentiles 90-98 and blanks 0-50 ms put the optimum in
+this neighbourhood (h 0.1 beat 0.05 and 0.02 at every ε_p; ε_p under 1 cm gave many false detections)."""
 PREVIOUS: dict[str, dict[str, Any]] = {
     "displacement": {"mode": "displacement", "eps_p_m": 0.0075, "h_mps": 0.05, "eps_v_percentile": 95.0,
                      "touchdown_blank_s": 0.02},
@@ -528,6 +534,28 @@ def _settings_dict(cfg: SlipConfig, grid: Mapping[str, Sequence[Any]]) -> dict[s
     return {"mode": cfg.mode, **{k: getattr(cfg, k) for k in sorted(grid)}}
 
 
+def _score_of(d: Mapping[str, Any]) -> SlipScore:
+    return SlipScore(d["mode"], d["detected"], d["matched_detections"], d["slip_events"], d["caught_events"],
+                     d["duration_s"])
+
+
+def _load_memo(path: Path, key: Mapping[str, Any]) -> dict[str, Scored]:
+    """Scores of settings swept earlier on the same tuning runs (the sweep is the costly part)."""
+    if not path.exists():
+        return {}
+    saved = json.loads(path.read_text())
+    if saved.get("key") != json.loads(json.dumps(key)):
+        return {}
+    return {name: Scored(SlipConfig(**v["config"]), _score_of(v["pooled"]), _score_of(v["patch_free"]))
+            for name, v in saved["scores"].items()}
+
+
+def _save_memo(path: Path, key: Mapping[str, Any], memo: Mapping[str, Scored]) -> None:
+    scores = {name: {"config": s.config.model_dump(), "pooled": s.pooled.as_dict(),
+                     "patch_free": s.patch_free.as_dict()} for name, s in memo.items()}
+    path.write_text(json.dumps({"key": key, "scores": scores}, default=float))
+
+
 def tune_and_score(cache: Path, runs: Sequence[SlipRun], sweep: Mapping[str, Mapping[str, Sequence[Any]]] = SWEEP,
                    progress: bool = True) -> dict[str, Any]:
     """Sweep each mode on the tuning runs, choose, score the choice on the validation runs."""
@@ -548,11 +576,18 @@ def tune_and_score(cache: Path, runs: Sequence[SlipRun], sweep: Mapping[str, Map
         for mode, grid in sweep.items():
             settings = grid_settings(mode, grid)
             task = bar.add_task(f"sweep {mode}", total=len(settings))
-            scored = []
             t0 = time.perf_counter()
+            memo_path = cache / f"sweep-{mode}.json"
+            memo_key = {"tuning": [d.run.key() for d in tuning], "base": SlipConfig().model_dump()}
+            memo = _load_memo(memo_path, memo_key)
+            scored = []
             for cfg in settings:
-                scored.append(score(cfg, tuning))
+                name = json.dumps(_settings_dict(cfg, grid), sort_keys=True)
+                if name not in memo:
+                    memo[name] = score(cfg, tuning)
+                scored.append(memo[name])
                 bar.advance(task)
+            _save_memo(memo_path, memo_key, memo)
             best = choose(scored)
             val = score(best.config, validation)
             per_run = {d.run.name: d.score(best.config).as_dict() for d in validation}
