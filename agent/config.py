@@ -27,12 +27,13 @@ class SlipConfig(_Config):
     mode: Literal["displacement", "paper"] = "displacement"
     """``paper``: ΔP = ||x_des|| - ||x|| (eq. 2, one-sided; blind to slips that do not bring the foot
     closer to the base origin). ``displacement``: ΔP = ||x_des - x|| (catches slips in any direction)."""
-    eps_p_m: float = Field(default=0.0075, gt=0)
-    """Fixed position threshold ε_p. Tuned on the MuJoCo scouts (sim_fleet/acceptance.py ``SLIP_CASES``: best
-    F1 on the tuning run, at most 1 false onset/min on a patch-free lunar run): 7.5 mm. 5 mm caught more
-    small slips but only with a 50 ms touchdown blank; 1.5 cm missed most slips of 1-2 cm. The paper
-    mode's ΔP (a difference of norms) is smaller for the same slip: its best ε_p there was 2 mm."""
-    eps_v_percentile: float = Field(default=95.0, gt=0, le=100)
+    eps_p_m: float = Field(default=0.0125, gt=0)
+    """Fixed position threshold ε_p. Tuned under the onboard estimator against the 2 cm slip truth
+    (``python -m sim_fleet.slip_tuning``, docs/estimation.md "Slip detection"): 12.5 mm, with h 0.1 m/s
+    and the 90th percentile, had the best F1 on the tuning runs (no setting of the grid held precision
+    ≥ 0.93 with ≤ 0.5 false detections/min on patch-free ground). On the validation runs it took the
+    precision from 0.87 (the oracle-tuned 7.5 mm) to 0.90 and the recall from 0.77 to 0.64."""
+    eps_v_percentile: float = Field(default=90.0, gt=0, le=100)
     """ε_v is this percentile of ΔV over the recent window of non-slip stance samples (all feet)."""
     eps_v_window_s: float = Field(default=1.0, gt=0)
     """Length of that window (mission time)."""
@@ -44,7 +45,7 @@ class SlipConfig(_Config):
     eps_v_min_samples: int = Field(default=20, ge=1)
     """While the window holds fewer samples there is no threshold yet and nothing is flagged (start of
     a stream: the robot settles onto its feet; on the MuJoCo scouts that drop gave false onsets)."""
-    h_mps: float = Field(default=0.05, gt=0)
+    h_mps: float = Field(default=0.1, gt=0)
     """Regulariser h of eq. 1 (m/s): keeps ΔV finite along axes where the desired velocity is ~0."""
     contact_gap_s: float = Field(default=0.1, ge=0)
     """Contact losses shorter than this do not end a stance (a sliding foot chatters: in MuJoCo it loses
@@ -74,6 +75,13 @@ class SlipConfig(_Config):
     """``other_feet``: a stance longer than this re-anchors every ``reference_hold_s``, which bounds the
     accelerometer integration (a bias b costs at most b·hold²/2 of ΔP). Above a trot's stance (0.42 s at
     a 0.7 s period), so a walking stance is never re-anchored while another foot may be slipping."""
+
+
+SLIP_PAPER_MODE: dict[str, float] = {"eps_p_m": 0.008, "h_mps": 0.1, "eps_v_percentile": 90.0,
+                                     "touchdown_blank_s": 0.02}
+"""The ``paper`` mode's own tuned thresholds, ``SlipConfig(mode="paper", **SLIP_PAPER_MODE)``: its ΔP (a
+difference of norms) is only the part of a slide along the foot's position vector, so it needs a smaller
+ε_p than the default mode. Chosen by the same sweep on the same tuning runs as the defaults."""
 
 
 class CotConfig(_Config):

@@ -32,6 +32,7 @@ from typing import TYPE_CHECKING, Any
 from rich.console import Console
 from rich.table import Table
 
+from agent.config import SLIP_PAPER_MODE
 from sim_fleet.control.params import TrotParams
 from sim_fleet.fleet.job import ScoutJob
 from sim_fleet.fleet.pool import run_fleet
@@ -75,10 +76,9 @@ SLIP_CASES: tuple[dict[str, Any], ...] = (
 runs only (a grid over ε_p, h, percentile, window, touchdown blank and contact gap: best F1 on
 ``ramp10-up-mu030`` with at most 1 false onset per minute on ``lunar3-direct``); the others validate."""
 SLIP_QUICK = ("ramp10-up-mu030", "flat-mu010")
-SLIP_MODE_OVERRIDES: dict[str, dict[str, Any]] = {"paper": {"eps_p_m": 0.002}, "displacement": {}}
-"""SlipConfig fields changed per detector mode. The paper's ΔP = ||x_des|| - ||x|| is a fraction of the
-slip's length (only its component along the foot's position vector), so that mode gets its own ε_p, the
-best of the same grid on the same tuning runs; everything else is the defaults."""
+SLIP_MODE_OVERRIDES: dict[str, dict[str, Any]] = {"paper": dict(SLIP_PAPER_MODE), "displacement": {}}
+"""SlipConfig fields changed per detector mode: the paper mode's own tuned thresholds
+(``agent.config.SLIP_PAPER_MODE``); everything else is the defaults."""
 SLIP_ACCEPT_RECALL = 0.5
 SLIP_ACCEPT_PRECISION = 0.5
 """Issue acceptance: flag at least half of the slip events with precision >= 0.5 (pooled validation)."""

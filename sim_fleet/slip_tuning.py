@@ -89,9 +89,6 @@ RUNS: tuple[SlipRun, ...] = (
     SlipRun("t-ramp15-direct", "tuning", "ramp:15", "direct", 11, 40.0),
     SlipRun("t-flat-mu010", "tuning", "flat", "direct", 12, 40.0, FrictionPatch(-1.5, -1.0, 1.5, 1.0, 0.1)),
     SlipRun("t-lunar1-direct", "tuning", "lunar:1", "direct", 13, 40.0),
-    # Added after a first scoring: the validation pool is mostly ramp:20's slope, a case the tuning runs
-    # lacked (ramp:15's field gave no slip event); two more seeds of it, disjoint from the validation ones.
-    *(SlipRun(f"t-ramp20-direct-s{s}", "tuning", "ramp:20", "direct", s, 30.0) for s in (10, 11)),
     # Validation: seeds 0-7. Patch-free ramp:20 over four seeds (also the slope-versus-flat test), the
     # other slope direction and angles with patches and strips, flat ground, two more lunar fields.
     *(SlipRun(f"v-ramp20-direct-s{s}", "validation", "ramp:20", "direct", s, 40.0) for s in range(4)),
