@@ -113,9 +113,9 @@ SWEEP: dict[str, dict[str, tuple[Any, ...]]] = {
               "touchdown_blank_s": (0.02,)},
 }
 """The grid each mode is swept over on the tuning runs (every other SlipConfig field at its default). It
-is small because the machine it was run on was shared (2 cores, a load of 20-45): a first look on the
-tuning runs over ε_p 7.5-20 mm, h 0.02-0.1 m/s, percentiles 90-98 and blanks 0-50 ms put the optimum in
-this neighbourhood (h 0.1 beat 0.05 and 0.02 at every ε_p; ε_p under 1 cm gave many false detections)."""
+is small because the machine it was run on was shared (2 cores, a load of 20-45); it was placed from a
+full sweep of an earlier recording (ε_p 7.5-25 mm, h 0.02-0.1 m/s, percentiles 90-98, blanks 20/50 ms:
+h 0.1 and ε_p 15 mm chosen) and a look at these tuning runs (ε_p 7.5 mm: many false detections)."""
 PREVIOUS: dict[str, dict[str, Any]] = {
     "displacement": {"mode": "displacement", "eps_p_m": 0.0075, "h_mps": 0.05, "eps_v_percentile": 95.0,
                      "touchdown_blank_s": 0.02},
