@@ -13,7 +13,7 @@ from sim_fleet.robots.spec import ROBOTS
 from sim_fleet.scout import SimScout
 from sim_fleet.terrains.base import FrictionPatch
 from sim_fleet.terrains.registry import TERRAINS, make_terrain
-from sim_fleet.truth import TruthBatch, concat, label_slips, slip_events
+from sim_fleet.truth import TruthBatch, concat, label_slips, slip_events, truth_stances
 
 
 @pytest.fixture(scope="module")
@@ -85,16 +85,20 @@ def test_same_seed_same_trajectory() -> None:
 
 
 def test_low_friction_patch_gives_slip_labels() -> None:
+    """On a μ 0.1 patch stances slide past the 2 cm of a slip event (the truth's definition); on the
+    μ 0.8 ground around it none does, and the causal per-sample labels see the patch too."""
     patch = FrictionPatch(-6.6, -1.0, -5.0, 1.0, mu=0.1)
     terrain = make_terrain("flat", patches=[patch])
     scout = SimScout(terrain=terrain, route=terrain.route("direct"))
     truth: list[TruthBatch] = []
     scout.run(8.0, on_truth=truth.append)
     b = concat(truth)
-    ref = label_slips(b.t, b.in_contact, b.cone_usage, b.slip_speed)
+    stances = truth_stances(b.t, b.in_contact, b.sole_speed)
+    first = np.searchsorted(b.t, stances.t_start_s)
+    starts_on_patch = patch.contains(b.contact_p[first, stances.foot, 0], b.contact_p[first, stances.foot, 1])
+    assert (stances.is_slip & starts_on_patch).sum() >= 4
+    assert not (stances.is_slip & ~starts_on_patch).any()  # no slip on the μ 0.8 ground
     on_patch = patch.contains(b.contact_p[:, :, 0], b.contact_p[:, :, 1])
-    assert slip_events(ref)[on_patch].sum() >= 4
-    assert not ref[~on_patch].any()  # no slip on the μ 0.8 ground
     assert b.slip[on_patch].any()  # the causal labels see it too
     fn = b.normal_force[b.in_contact]
     assert fn.min() > 1.0 and np.isfinite(b.contact_p[b.in_contact]).all()
