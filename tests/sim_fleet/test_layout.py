@@ -20,7 +20,7 @@ RANK = {
     "world": 1, "control": 1, "truth": 1, "plots": 1,
     "scout": 2, "evaluate": 2, "settings": 2,
     "fleet": 3, "tune": 3,
-    "acceptance": 4, "experiments": 4,
+    "acceptance": 4, "experiments": 4, "slip_tuning": 4,
     "cli": 5,
 }
 """Layers inside sim_fleet: a module imports only from lower layers or from its own subpackage."""
