@@ -43,7 +43,7 @@ START_X_M = -(RAMP_HALF_LENGTH_M - RAMP_FLAT_M) - 0.5  # half a metre before the
 @pytest.fixture(scope="module")
 def tiny_case() -> tuple[list[ProprioFrames], Stances, float]:
     terrain = make_terrain("ramp:20", friction_field=FrictionFieldParams(mu_min=0.4, mu_max=0.4))
-    scout = SimScout(robot="laikago", terrain=terrain, route=[(START_X_M, 0.0), (0.0, 0.0)], seed=3,
+    scout = SimScout(robot="laikago", terrain=terrain, route=[(START_X_M, 0.0), (0.0, 0.0)], seed=0,
                      sensors="nominal", state_estimate="ekf")
     frames: list[ProprioFrames] = []
     truth: list[TruthBatch] = []

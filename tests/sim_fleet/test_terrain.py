@@ -565,10 +565,14 @@ def test_robot_feet_take_the_field_friction() -> None:
     data = mujoco.MjData(model)
     x0, y0 = t.landmarks["P_o"]
     data.qpos[0:3] = (x0, y0, float(t.height_at(x0, y0)) + 0.6)
-    mujoco.mj_step(model, data, nstep=600)  # falls and lands in a heap: feet, knees, maybe the trunk
     feet = set(info.foot_geoms.tolist())
-    pairs = [(float(c.friction[0]), float(t.friction_at(c.pos[0], c.pos[1])))
-             for c in data.contact[: data.ncon] if {int(c.geom[0]), int(c.geom[1])} & feet]
+    pairs: list[tuple[float, float]] = []
+    for _ in range(20):  # falls, bounces and lands in a heap: feet, knees, maybe the trunk
+        mujoco.mj_step(model, data, nstep=150)
+        pairs = [(float(c.friction[0]), float(t.friction_at(c.pos[0], c.pos[1])))
+                 for c in data.contact[: data.ncon] if {int(c.geom[0]), int(c.geom[1])} & feet]
+        if len(pairs) >= 2:
+            break
     assert pairs
     got, want = np.array(pairs).T
     np.testing.assert_allclose(got, want, rtol=1e-12)
