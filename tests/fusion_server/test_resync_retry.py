@@ -10,9 +10,10 @@ a raw client whose slow queryable holds a query open.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -115,6 +116,20 @@ def io(registry: Registry, free_endpoint: str, tmp_path: Path) -> Iterator[Zenoh
         yield zio
 
 
+@contextlib.contextmanager
+def _state_queryable(endpoint: str, answer: Callable[[zenoh.Query], None]) -> Iterator[None]:
+    """scout-1's state queryable of tile (0, 0) on a client session of the router, answering with ``answer``."""
+    cfg = zenoh.Config.from_json5(zenoh_config_json("client", connect=[endpoint]))
+    with zenoh.open(cfg) as client:
+        queryable = client.declare_queryable(keys.state("m1", "scout-1", 0, 0), answer)
+        try:
+            time.sleep(0.2)  # the queryable's declaration reaches the router
+            yield
+        finally:
+            queryable.undeclare()
+
+
+
 def test_requests_during_a_running_query_are_asked_once_more_after_it(io: ZenohIO, free_endpoint: str) -> None:
     """A slow agent holds the first query open; three requests meanwhile are deduplicated, and become one
     more query after the first has ended and the interval has passed (the first reply may predate what
@@ -130,26 +145,20 @@ def test_requests_during_a_running_query_are_asked_once_more_after_it(io: ZenohI
         query.reply(keys.state("m1", "scout-1", 0, 0), reply)
         query.drop()
 
-    cfg = zenoh.Config.from_json5(zenoh_config_json("client", connect=[free_endpoint]))
-    with zenoh.open(cfg) as client:
-        queryable = client.declare_queryable(keys.state("m1", "scout-1", 0, 0), answer)
-        try:
-            time.sleep(0.2)  # the queryable's declaration reaches the router
-            resyncer = io.resyncer
-            assert resyncer is not None and resyncer.request("m1", "scout-1", 0, 0)
-            assert wait_for(lambda: len(asked) == 1, 5.0)
-            assert not any(resyncer.request("m1", "scout-1", 0, 0) for _ in range(3))
-            assert io.registry.counters["resync_deduplicated"] == 3 and resyncer.deferred == 1
-            time.sleep(0.5)
-            assert len(asked) == 1  # nothing asked while the first query runs
-            release.set()
-            assert wait_for(lambda: len(asked) == 2, 5.0)
-            time.sleep(0.8)
-            assert len(asked) == 2 and resyncer.deferred == 0  # once, not three times
-            assert io.registry.counters["resync_retried"] == 1
-            assert io.ingest.queue.qsize() == 2  # both replies went to the ingest
-        finally:
-            queryable.undeclare()
+    with _state_queryable(free_endpoint, answer):
+        resyncer = io.resyncer
+        assert resyncer is not None and resyncer.request("m1", "scout-1", 0, 0)
+        assert wait_for(lambda: len(asked) == 1, 5.0)
+        assert not any(resyncer.request("m1", "scout-1", 0, 0) for _ in range(3))
+        assert io.registry.counters["resync_deduplicated"] == 3 and resyncer.deferred == 1
+        time.sleep(0.5)
+        assert len(asked) == 1  # nothing asked while the first query runs
+        release.set()
+        assert wait_for(lambda: len(asked) == 2, 5.0)
+        time.sleep(0.8)
+        assert len(asked) == 2 and resyncer.deferred == 0  # once, not three times
+        assert io.registry.counters["resync_retried"] == 1
+        assert io.ingest.queue.qsize() == 2  # both replies went to the ingest
 
 
 def test_a_request_inside_the_interval_waits_for_it(io: ZenohIO, free_endpoint: str) -> None:
@@ -162,17 +171,11 @@ def test_a_request_inside_the_interval_waits_for_it(io: ZenohIO, free_endpoint: 
         query.reply(keys.state("m1", "scout-1", 0, 0), reply)
         query.drop()
 
-    cfg = zenoh.Config.from_json5(zenoh_config_json("client", connect=[free_endpoint]))
-    with zenoh.open(cfg) as client:
-        queryable = client.declare_queryable(keys.state("m1", "scout-1", 0, 0), answer)
-        try:
-            time.sleep(0.2)
-            resyncer = io.resyncer
-            assert resyncer is not None and resyncer.request("m1", "scout-1", 0, 0)
-            assert wait_for(lambda: len(asked) == 1 and resyncer.outstanding == 0, 5.0)
-            assert not resyncer.request("m1", "scout-1", 0, 0)
-            assert io.registry.counters["resync_rate_limited"] == 1
-            assert wait_for(lambda: len(asked) == 2, 5.0)
-            assert asked[1] - asked[0] >= 0.3 * 0.9  # not before the interval
-        finally:
-            queryable.undeclare()
+    with _state_queryable(free_endpoint, answer):
+        resyncer = io.resyncer
+        assert resyncer is not None and resyncer.request("m1", "scout-1", 0, 0)
+        assert wait_for(lambda: len(asked) == 1 and resyncer.outstanding == 0, 5.0)
+        assert not resyncer.request("m1", "scout-1", 0, 0)
+        assert io.registry.counters["resync_rate_limited"] == 1
+        assert wait_for(lambda: len(asked) == 2, 5.0)
+        assert asked[1] - asked[0] >= 0.3 * 0.9  # not before the interval
