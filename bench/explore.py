@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import signal
 import socket
 import statistics
 import subprocess
@@ -32,6 +31,8 @@ from typing import Any
 
 import httpx
 from tqdm import tqdm
+
+from sim_fleet.fleet.lifetime import stop_process, wait_healthy
 
 BIN = Path(sys.executable).parent
 PROGRESS_PERIOD_S = 20.0
@@ -147,16 +148,10 @@ def run_seed(seed: int, scouts: int, duration_s: float, field: str, out: Path, e
                                "--db", str(out / "scoutmap.sqlite"), f"--field={field}"],
                               stdout=log, stderr=subprocess.STDOUT)
     try:
-        deadline = time.monotonic() + 120
-        while True:
-            try:
-                if httpx.get(f"{base}/api/v1/health", timeout=1.0).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline or server.poll() is not None:
-                raise RuntimeError(f"fusion server not up: {(out / 'fusion-server.log').read_text()[-2000:]}")
-            time.sleep(0.5)
+        try:
+            wait_healthy(base, server, timeout_s=120.0)
+        except RuntimeError as err:
+            raise RuntimeError(f"{err}: {(out / 'fusion-server.log').read_text()[-2000:]}") from None
         wall0 = time.monotonic()
         stop = threading.Event()
         watcher = threading.Thread(target=_watch_progress, daemon=True,
@@ -174,11 +169,7 @@ def run_seed(seed: int, scouts: int, duration_s: float, field: str, out: Path, e
         return {"seed": seed, "exit_code": proc.returncode, "wall_s": time.monotonic() - wall0,
                 **figures["final"], "pictures": [str(out / "run" / n) for n in ("coverage.png", "exploration.png")]}
     finally:
-        server.send_signal(signal.SIGINT)
-        try:
-            server.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            server.kill()
+        stop_process(server, timeout_s=30.0)
         log.close()
 
 

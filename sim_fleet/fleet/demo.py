@@ -16,7 +16,6 @@ is printed: the console names the files.
 from __future__ import annotations
 
 import secrets
-import signal
 import subprocess
 import sys
 import time
@@ -31,7 +30,7 @@ from rich.table import Table
 from schemas.zenoh_config import write_private
 from sim_fleet.fleet.explore import run_explore
 from sim_fleet.fleet.explore_report import print_exploration
-from sim_fleet.fleet.lifetime import die_with_parent_hook
+from sim_fleet.fleet.lifetime import die_with_parent_hook, stop_process, wait_healthy
 from sim_fleet.report import print_run_table
 from sim_fleet.settings import SimSettings, scout_agent
 from sim_fleet.terrains.friction import field_params
@@ -82,30 +81,6 @@ def _start_server(settings: SimSettings, db: Path, log_path: Path,
         cmd += ["--auth", str(auth_file)]
     log = log_path.open("wb")
     return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, preexec_fn=die_with_parent_hook())
-
-
-def _wait_healthy(base: str, proc: subprocess.Popen[bytes], timeout_s: float = 180.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if proc.poll() is not None:
-            raise RuntimeError(f"fusion server exited with code {proc.returncode}")
-        try:
-            if httpx.get(f"{base}/api/v1/health", timeout=1.0).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        time.sleep(0.2)
-    raise RuntimeError(f"fusion server not healthy at {base} after {timeout_s} s")
-
-
-def _stop(proc: subprocess.Popen[bytes]) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 def compare_routes(base: str, mission: str, routes: dict[str, list[tuple[float, float]]],
@@ -169,7 +144,7 @@ def main(settings: SimSettings, exit_when_done: bool = False, out: Path | None =
     server = _start_server(settings, out / "scoutmap.sqlite", out / "fusion-server.log",
                            locked.auth_file if locked else None)
     try:
-        _wait_healthy(base, server)
+        wait_healthy(base, server)
         token = locked.rest_token if locked else None
         pace = "as fast as possible" if settings.speedup == 0 else f"{settings.speedup:g}x real time"
         console.print(f"[bold]dashboard:[/bold] {base}/   (API docs {base}/docs)   log {out}/fusion-server.log")
@@ -187,5 +162,5 @@ def main(settings: SimSettings, exit_when_done: bool = False, out: Path | None =
         if not exit_when_done:
             _serve_until_interrupted(server, base, console)
     finally:
-        _stop(server)
+        stop_process(server, timeout_s=15.0)
     return 0

@@ -1,4 +1,5 @@
-"""Children that do not outlive the program that started them.
+"""Children that do not outlive the program that started them, and the start and stop of a fusion
+server child (the demo's, the exploration bench's, the tests').
 
 ``sim-fleet demo`` starts the fusion server as a child process. When the demo ends normally it stops
 the server itself, but a demo killed with SIGKILL (a test's timeout, the OOM killer, ``kill -9``) runs
@@ -12,8 +13,13 @@ from __future__ import annotations
 import ctypes
 import os
 import signal
+import subprocess
 import sys
+import time
 from collections.abc import Callable
+from typing import Any
+
+import httpx
 
 _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
@@ -36,3 +42,29 @@ def die_with_parent_hook(sig: signal.Signals = signal.SIGTERM) -> Callable[[], N
             os._exit(1)
 
     return hook
+
+
+def wait_healthy(base: str, proc: subprocess.Popen[Any], timeout_s: float = 180.0) -> None:
+    """Until ``base``/api/v1/health answers 200; RuntimeError if ``proc`` exits first or it never does."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise RuntimeError(f"fusion server exited with code {proc.returncode}")
+        try:
+            if httpx.get(f"{base}/api/v1/health", timeout=1.0).status_code == 200:
+                return
+        except httpx.HTTPError:
+            pass
+        time.sleep(0.2)
+    raise RuntimeError(f"fusion server not healthy at {base} after {timeout_s} s")
+
+
+def stop_process(proc: subprocess.Popen[Any], timeout_s: float) -> None:
+    """SIGINT (a server's graceful stop: its store flushed), then SIGKILL after ``timeout_s``; reaped."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()

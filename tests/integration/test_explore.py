@@ -28,6 +28,7 @@ from polling import wait_for
 
 from sim_fleet.fleet.coverage import BlockGrid
 from sim_fleet.fleet.explore import explore_jobs, fused_blocks
+from sim_fleet.fleet.lifetime import stop_process
 from sim_fleet.fleet.pool import run_scout
 from sim_fleet.settings import SimSettings
 from sim_fleet.terrains.registry import make_terrain
@@ -68,11 +69,7 @@ def fusion_server(tmp: Path) -> Iterator[tuple[str, str]]:
         assert wait_for(healthy, timeout_s=240.0, every_s=0.2), (tmp / "server.log").read_text()[-2000:]
         yield base, endpoint
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=20)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_process(proc, timeout_s=20.0)
         log.close()
 
 
