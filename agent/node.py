@@ -32,11 +32,12 @@ import math
 import queue
 import threading
 import time
-from collections.abc import Callable
-from typing import TYPE_CHECKING, Any
+from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 import zenoh
+from pydantic import BaseModel
 from scipy.spatial.transform import Rotation
 
 from agent.errors import FrameError, SettingsError
@@ -53,6 +54,22 @@ if TYPE_CHECKING:
     from agent.pipeline import ScoutPipeline
 
 log = logging.getLogger(__name__)
+
+Reply = TypeVar("Reply", bound=BaseModel)
+
+
+def decoded_replies(session: zenoh.Session, key: str, cls: type[Reply], timeout_s: float) -> Iterator[Reply]:
+    """Every answer to a query of ``key`` from every fusion server (no consolidation) that decodes as a
+    ``cls``. A bad answer is logged and skipped: one replica's bug must not stop a scout."""
+    for reply in session.get(key, consolidation=zenoh.ConsolidationMode.NONE, timeout=timeout_s):
+        sample = reply.ok
+        if sample is None:
+            continue
+        try:
+            yield codec.decode_as(sample.payload.to_bytes(), cls)
+        except WireError as err:
+            log.warning("bad %s answer from %s: %s", cls.__name__, sample.key_expr, err)
+
 
 TileKey = tuple[int, int]
 EpochTile = tuple[int, int, int]
@@ -420,19 +437,8 @@ class AgentNode:
             return None
         applied: dict[EpochTile, int] = {}
         answered = False
-        replies = self._session.get(
-            keys.fused_applied(self.mission, self.agent), consolidation=zenoh.ConsolidationMode.NONE,
-            timeout=self.settings.applied_query_timeout_s,
-        )
-        for reply in replies:
-            sample = reply.ok
-            if sample is None:
-                continue
-            try:
-                msg = codec.decode_as(sample.payload.to_bytes(), AppliedList)
-            except WireError as err:
-                log.warning("bad applied list from %s: %s", sample.key_expr, err)
-                continue
+        for msg in decoded_replies(self._session, keys.fused_applied(self.mission, self.agent), AppliedList,
+                                   self.settings.applied_query_timeout_s):
             answered = True
             for epoch, tx, ty, seq in msg.applied:
                 key = (int(epoch), int(tx), int(ty))

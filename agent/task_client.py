@@ -14,10 +14,9 @@ from typing import Any
 
 import zenoh
 
-from agent.node import AgentNode
+from agent.node import AgentNode, decoded_replies
 from agent.tasking import TaskFollower
-from schemas import codec, keys
-from schemas.errors import WireError
+from schemas import keys
 from schemas.messages import AgentStatus, Task
 
 log = logging.getLogger(__name__)
@@ -31,17 +30,7 @@ def ask_task(session: zenoh.Session, mission: str, agent: str, timeout_s: float 
     """The scout's current task from the fusion server(s); None without a valid answer.
 
     Bad answers are logged and skipped (one replica's bug must not stop a scout)."""
-    replies = session.get(keys.fused_task(mission, agent), consolidation=zenoh.ConsolidationMode.NONE,
-                          timeout=timeout_s)
-    for reply in replies:
-        sample = reply.ok
-        if sample is None:
-            continue
-        try:
-            task = codec.decode_as(sample.payload.to_bytes(), Task)
-        except WireError as err:
-            log.warning("bad task answer on %s: %s", sample.key_expr, err)
-            continue
+    for task in decoded_replies(session, keys.fused_task(mission, agent), Task, timeout_s):
         if (task.mission, task.agent) != (mission, agent):
             log.warning("task answer for %s/%s on %s/%s's key", task.mission, task.agent, mission, agent)
             continue
