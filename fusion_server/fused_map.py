@@ -7,8 +7,8 @@ state query. A ``TileState`` (the cumulative merge of deltas ``1..seq``) replace
 
 The hot path is :meth:`MissionMap.merge_columns`: many deltas at once, given as concatenated columns
 (:class:`DeltaColumns`); the seq rules are applied here, the merge itself into the contributions'
-rows of the mission's :class:`~fusion_server.tile_pool.TilePool` (a few bincounts per layer, exact
-and order-free, whatever the number of deltas).
+rows of the mission's :class:`~fusion_server.tile_pool.TilePool` (one compiled pass per layer, entry
+by entry in order, whatever the number of deltas).
 
 Fused tiles are lazy: writes only merge into ``C`` and mark the tile stale; a read (``fused_tile``,
 ``bounds``) rebuilds a stale tile from its contributions and caches it until the next change. Writes
@@ -36,6 +36,7 @@ from schemas.limits import SLIP_LAYER, STATS_LAYERS, GiaSupport
 from schemas.messages import AgentStatus, Pose, TileDelta, TileMessage, TileState, Twist
 from schemas.tile import TileData
 from schemas.tile_batch import TileBatch
+from schemas.wire.layer_batch import segment_offsets
 
 TileKey = tuple[int, int]
 ContribKey = tuple[str, int, int, int]
@@ -52,14 +53,16 @@ class ApplyResult(enum.Enum):
 
 @dataclass
 class LayerColumns:
-    """One layer's touched cells of many deltas, concatenated; ``owner[j]`` is the delta of element j.
+    """One layer's touched cells of many deltas, concatenated in segments: delta ``row[s]``'s cells
+    are ``k[offsets[s]:offsets[s+1]]`` (the decoded batch's own form, :class:`LayerBatch`).
 
     ``values`` holds ``n, mean, m2, min, max`` for CellStats layers and ``footholds, events`` for the
     slip layer, in any numeric dtype (the wire's u4/f8/f4 as decoded: the merge widens them itself).
     """
 
     k: npt.NDArray[np.integer[Any]]
-    owner: IntArray
+    row: IntArray
+    offsets: IntArray
     values: dict[str, np.ndarray]
 
 
@@ -99,7 +102,7 @@ def columns_of(messages: Iterable[TileMessage]) -> DeltaColumns:
         lengths = np.fromiter((k.shape[0] for k in ks), np.int64, len(ks))
         names = SLIP_FIELDS if name == SLIP_LAYER else STATS_FIELDS
         cols.layers[name] = LayerColumns(
-            k=np.concatenate(ks), owner=np.repeat(np.asarray(owners, np.int64), lengths),
+            k=np.concatenate(ks), row=np.asarray(owners, np.int64), offsets=segment_offsets(lengths),
             values={f: np.concatenate([getattr(layer, f) for layer in found]) for f in names})
     return cols
 
@@ -108,7 +111,7 @@ def columns_of_batch(batch: TileBatch) -> DeltaColumns:
     """Columns of a decoded batch (:func:`schemas.codec.decode_tile_batch`), sharing its arrays."""
     cols = DeltaColumns(agent=batch.agent, epoch=batch.epoch, tile=batch.tile, seq=batch.seq, t=batch.t)
     for name, layer in batch.layers.items():
-        cols.layers[name] = LayerColumns(k=layer.k, owner=layer.owner(), values=layer.fields)
+        cols.layers[name] = LayerColumns(k=layer.k, row=layer.row, offsets=layer.offsets, values=layer.fields)
     return cols
 
 
@@ -277,7 +280,7 @@ class MissionMap:
 
     def _merge_slots(self, cols: DeltaColumns, slot_of: IntArray, slots: list[ContribKey]) -> None:
         """Merge the accepted deltas (``slot_of[i]`` = the contribution of delta i, -1 = not applied)
-        into their contributions: per layer, one grouping by ``(contribution, k)`` merged into the
+        into their contributions: per layer, one compiled pass over the layer's segments into the
         contributions' pool rows. Their fused tiles only go stale (rebuilt when read)."""
         self._dirty.update(slots)
         tiles = {(key[2], key[3]) for key in slots}
@@ -286,16 +289,8 @@ class MissionMap:
         contrib = self._contrib
         contrib_rows = np.fromiter((contrib[key].row for key in slots), np.int64, len(slots))
         for name, layer in cols.layers.items():
-            elem_slot = slot_of[layer.owner]
-            keep = elem_slot >= 0
-            if keep.all():
-                values, k = layer.values, layer.k
-            else:
-                values = {f: v[keep] for f, v in layer.values.items()}
-                k, elem_slot = layer.k[keep], elem_slot[keep]
-            if k.shape[0] == 0:
-                continue
-            self._pool.merge(name, contrib_rows, elem_slot * CELLS_PER_TILE + k, values, len(slots))
+            if layer.k.shape[0]:
+                self._pool.merge(name, contrib_rows, slot_of[layer.row], layer.offsets, layer.k, layer.values)
 
     def _stale(self, tiles: Iterable[TileKey]) -> None:
         """Forget the cached fused tile and extent of ``tiles`` (they changed)."""

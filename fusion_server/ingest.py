@@ -16,6 +16,7 @@ What one batch does (decode, validate, merge, notify) is :mod:`fusion_server.ing
 
 from __future__ import annotations
 
+import gc
 import threading
 import time
 from collections import deque
@@ -34,6 +35,21 @@ _POLL_MIN_S = 0.0005
 _POLL_MAX_S = 0.005
 """While idle the ingest thread polls the delta source with a backoff between these waits (any inbox
 item wakes it at once): a few hundred cheap wake-ups a second at most, and at most 5 ms added latency."""
+
+
+_heap_frozen = False
+
+
+def _freeze_startup_heap() -> None:
+    """Once per process, move every object alive at the first ingest start (modules, numba's and
+    pydantic's machinery: some 180 000 containers) out of the cyclic collector's reach (``gc.freeze``).
+    A batch allocates tens of thousands of tuples, which runs full collections now and then; each one
+    walked that whole startup heap while holding the GIL, 50-110 ms, a tenth of a second's ingest.
+    Once only: objects of a later start may die (tests start many services) and must stay collectable."""
+    global _heap_frozen
+    if not _heap_frozen:
+        _heap_frozen = True
+        gc.freeze()
 
 
 class Inbox:
@@ -158,6 +174,7 @@ class Ingest(BatchProcessor):
         from fusion_server import kernels  # numba (seconds to import): only once there is an ingest to run
 
         warm_s = kernels.warm()
+        _freeze_startup_heap()
         self.registry.counters["ingest_jit_warm_ms"] += int(1000 * warm_s)
         log.info("compiled decode and merge ready in %.2f s", warm_s)
         self._thread = threading.Thread(target=self._run, name="fusion-ingest", daemon=True)

@@ -27,54 +27,64 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from fusion_server.tile_pool import STATS_CELL
 from schemas.geometry import CELLS_PER_TILE
 from schemas.wire import walk
 
 __all__ = ["merge_slip", "merge_stats", "warm"]
 
-_K_BITS = CELLS_PER_TILE.bit_length() - 1
-_K_MASK = CELLS_PER_TILE - 1
+
+@njit(cache=True, nogil=True)
+def merge_stats(cells: Any, rows: Any, seg_slot: Any, offsets: Any, k: Any, n_e: Any, mean_e: Any, m2_e: Any,
+                min_e: Any, max_e: Any) -> None:  # pragma: no cover (compiled)
+    """Merge entry ``j`` of segment ``s`` (``offsets[s] <= j < offsets[s+1]``) into cell ``k[j]`` of
+    pool row ``rows[seg_slot[s]]`` (``cells``: records of n, mean, m2, min, max), for every j in
+    order; a segment with ``seg_slot[s] < 0`` is skipped. Segments are the decoded deltas as they are:
+    no per-entry index arrays are built (they cost the ingest more than this loop). (Grouping the
+    entries by slot first, to keep one contribution's rows in cache, was tried: at 64 contributions
+    it cost more than it saved.)"""
+    for s in range(seg_slot.shape[0]):
+        slot = seg_slot[s]
+        if slot < 0:
+            continue
+        r = rows[slot]
+        for j in range(offsets[s], offsets[s + 1]):
+            cell = cells[r, np.int64(k[j])]
+            na = cell.n
+            nb = np.int64(n_e[j])
+            n = na + nb
+            ma = cell.mean
+            d = mean_e[j] - ma
+            if n > 0:
+                w = nb / n
+                cell.mean = ma + d * w
+                cell.m2 = cell.m2 + m2_e[j] + d * d * (na * w)
+            else:  # two empty cells (never from the wire: n >= 1 there), as merge_at does
+                cell.mean = 0.0
+                cell.m2 = cell.m2 + m2_e[j] + d * d * 0.0
+            cell.n = n
+            lo = np.float64(min_e[j])
+            hi = np.float64(max_e[j])
+            if lo < cell.min or lo != lo:  # np.minimum's rule: a NaN on either side wins
+                cell.min = lo
+            if hi > cell.max or hi != hi:
+                cell.max = hi
 
 
 @njit(cache=True, nogil=True)
-def merge_stats(n_arr: Any, mean_arr: Any, m2_arr: Any, min_arr: Any, max_arr: Any, rows: Any, g: Any,
-                n_e: Any, mean_e: Any, m2_e: Any, min_e: Any, max_e: Any) -> None:  # pragma: no cover (compiled)
-    """Merge entry ``j`` into cell ``g[j] & 1023`` of pool row ``rows[g[j] >> 10]``, for every j in
-    order. (Grouping the entries by slot first, to keep one contribution's rows in cache, was tried:
-    at 64 contributions the grouping cost more than it saved, 26 against 19 ns an entry.)"""
-    for j in range(g.shape[0]):
-        r = rows[g[j] >> _K_BITS]
-        c = g[j] & _K_MASK
-        na = n_arr[r, c]
-        nb = np.int64(n_e[j])
-        n = na + nb
-        ma = mean_arr[r, c]
-        d = mean_e[j] - ma
-        if n > 0:
-            w = nb / n
-            mean_arr[r, c] = ma + d * w
-            m2_arr[r, c] = m2_arr[r, c] + m2_e[j] + d * d * (na * w)
-        else:  # two empty cells (never from the wire: n >= 1 there), as merge_at does
-            mean_arr[r, c] = 0.0
-            m2_arr[r, c] = m2_arr[r, c] + m2_e[j] + d * d * 0.0
-        n_arr[r, c] = n
-        lo = np.float64(min_e[j])
-        hi = np.float64(max_e[j])
-        if lo < min_arr[r, c] or lo != lo:  # np.minimum's rule: a NaN on either side wins
-            min_arr[r, c] = lo
-        if hi > max_arr[r, c] or hi != hi:
-            max_arr[r, c] = hi
-
-
-@njit(cache=True, nogil=True)
-def merge_slip(footholds: Any, events: Any, rows: Any, g: Any, footholds_e: Any,
+def merge_slip(footholds: Any, events: Any, rows: Any, seg_slot: Any, offsets: Any, k: Any, footholds_e: Any,
                events_e: Any) -> None:  # pragma: no cover (compiled)
-    """Add entry ``j``'s counters to cell ``g[j] & 1023`` of pool row ``rows[g[j] >> 10]``."""
-    for j in range(g.shape[0]):
-        r = rows[g[j] >> _K_BITS]
-        c = g[j] & _K_MASK
-        footholds[r, c] += np.int64(footholds_e[j])
-        events[r, c] += np.int64(events_e[j])
+    """Add the counters of entry ``j`` of segment ``s`` to cell ``k[j]`` of pool row ``rows[seg_slot[s]]``
+    (segments with ``seg_slot[s] < 0`` skipped)."""
+    for s in range(seg_slot.shape[0]):
+        slot = seg_slot[s]
+        if slot < 0:
+            continue
+        r = rows[slot]
+        for j in range(offsets[s], offsets[s + 1]):
+            c = np.int64(k[j])
+            footholds[r, c] += np.int64(footholds_e[j])
+            events[r, c] += np.int64(events_e[j])
 
 
 def warm() -> float:
@@ -85,11 +95,11 @@ def warm() -> float:
     t0 = time.perf_counter()
     walk.warm()
     rows = np.zeros(1, np.int64)
-    g = np.zeros(1, np.int64)
-    pool = {f: np.zeros((1, CELLS_PER_TILE), np.int64 if f == "n" else np.float64)
-            for f in ("n", "mean", "m2", "min", "max")}
+    seg_slot = np.zeros(1, np.int64)
+    offsets = np.array([0, 1], np.int64)
+    k = np.zeros(1, "<u2")
     values = [np.ones(1, d) for d in ("<u4", "<f8", "<f8", "<f4", "<f4")]
-    merge_stats(pool["n"], pool["mean"], pool["m2"], pool["min"], pool["max"], rows, g, *values)
+    merge_stats(np.zeros((1, CELLS_PER_TILE), STATS_CELL), rows, seg_slot, offsets, k, *values)
     counts = np.zeros((1, CELLS_PER_TILE), np.int64)
-    merge_slip(counts, counts.copy(), rows, g, np.ones(1, "<u4"), np.ones(1, "<u4"))
+    merge_slip(counts, counts.copy(), rows, seg_slot, offsets, k, np.ones(1, "<u4"), np.ones(1, "<u4"))
     return time.perf_counter() - t0

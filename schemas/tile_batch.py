@@ -249,12 +249,9 @@ def _decode_walked(payloads: Sequence[bytes], cls: TileCls, arena: DecodeArena |
     from schemas.wire import walk  # numba: loaded by the one process that decodes batches
 
     n = len(payloads)
-    lengths = np.fromiter(map(len, payloads), np.int64, n)
-    starts = np.zeros(n + 1, np.int64)
-    np.cumsum(lengths, out=starts[1:])
-    buf = np.frombuffer(b"".join(payloads), np.uint8)
-    ok, seq, t, pos, cells, group, reps = walk.scan(buf, starts)
-    ok &= lengths <= limits.MAX_TILE_BYTES
+    buf, starts, ends = walk.in_place(payloads)
+    ok, seq, t, pos, cells, group, reps = walk.scan(buf, starts, ends)
+    ok &= ends - starts <= limits.MAX_TILE_BYTES
     heads: list[tuple[Any, ...] | None] = []
     for i in reps.tolist():
         try:

@@ -23,7 +23,9 @@ itself. Compiled at first use and cached next to this module (``cache=True``).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import ctypes
+import sys
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import msgpack
@@ -33,7 +35,7 @@ from numba import njit
 from schemas import limits
 from schemas.messages import SlipLayer, StatsLayer
 
-__all__ = ["LAYER_NAMES", "TOP_KEYS", "WIDTHS", "gather", "scan"]
+__all__ = ["LAYER_NAMES", "TOP_KEYS", "WIDTHS", "gather", "in_place", "joined", "scan"]
 
 TOP_KEYS = ("v", "kind", "mission", "agent", "epoch", "tile", "res", "T", "seq", "t", "gia_support", "layers")
 """The canonical body's keys in encode's order (:func:`schemas.wire.envelope.pack`, ``encode_tile``)."""
@@ -213,9 +215,9 @@ def _layers(buf: Any, p: Any, end: Any, i: Any, pos: Any, cells: Any, names: Any
 
 
 @njit(cache=True)
-def _scan(buf: Any, starts: Any, top: Any, top_off: Any, names: Any, names_off: Any, fields: Any,
+def _scan(buf: Any, starts: Any, ends: Any, top: Any, top_off: Any, names: Any, names_off: Any, fields: Any,
           fields_off: Any, field_base: Any, nfields: Any, widths: Any) -> Any:  # pragma: no cover
-    n = starts.shape[0] - 1
+    n = starts.shape[0]
     n_layers = names_off.shape[0] - 1
     ok = np.zeros(n, np.bool_)
     seq = np.zeros(n, np.int64)
@@ -226,7 +228,7 @@ def _scan(buf: Any, starts: Any, top: Any, top_off: Any, names: Any, names_off: 
     tmp = np.zeros(1, np.uint64)
     n_keys = top_off.shape[0] - 1
     for i in range(n):
-        p, end = starts[i], starts[i + 1]
+        p, end = starts[i], ends[i]
         if p >= end or buf[p] != 0x80 + n_keys:
             continue
         p += 1
@@ -347,15 +349,64 @@ def _gather(buf: Any, accept: Any, pos: Any, cells: Any, widths: Any, field_base
                 fill[slot] = o + np.uint64(length)
 
 
-def scan(buf: np.ndarray, starts: np.ndarray) -> tuple[np.ndarray, ...]:
-    """Walk payload ``i`` = ``buf[starts[i]:starts[i+1]]`` for every i (see the module docstring).
+def scan(buf: np.ndarray, starts: np.ndarray, ends: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Walk payload ``i`` = ``buf[starts[i]:ends[i]]`` for every i (see the module docstring; the
+    payloads may lie anywhere in ``buf``, e.g. where :func:`in_place` finds them).
 
     Returns ``ok`` (bool: the walk vouches for its form and layers), ``seq`` (int64), ``t`` (float64),
     ``pos`` (i, layer, field: where the field's bytes start), ``cells`` (i, layer: 0 = absent),
     ``group`` (i: its header's group, -1 where not ok) and ``reps`` (each group's first payload)."""
-    result: tuple[np.ndarray, ...] = _scan(buf, starts, _TOP, _TOP_OFF, _NAMES, _NAMES_OFF, _FIELD_TOKENS,
+    result: tuple[np.ndarray, ...] = _scan(buf, starts, ends, _TOP, _TOP_OFF, _NAMES, _NAMES_OFF, _FIELD_TOKENS,
                                            _FIELD_OFF, _FIELD_BASE, _NFIELDS, WIDTHS)
     return result
+
+
+def joined(payloads: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(buf, starts, ends)`` of the payloads copied end to end into one new buffer."""
+    n = len(payloads)
+    bounds = np.zeros(n + 1, np.int64)
+    np.cumsum(np.fromiter(map(len, payloads), np.int64, n), out=bounds[1:])
+    return np.frombuffer(b"".join(payloads), np.uint8), bounds[:-1], bounds[1:]
+
+
+class _Span:
+    """Read-only memory ``[base, base + size)`` as numpy sees an array (``__array_interface__``)."""
+
+    def __init__(self, base: int, size: int) -> None:
+        self.__array_interface__ = {"data": (base, True), "shape": (size,), "typestr": "|u1", "version": 3}
+
+
+def _bytes_data_offset() -> int | None:
+    """Where a ``bytes`` object's data starts, from its address (``id``): CPython's ``PyBytesObject``
+    keeps it inline after the header (``__basicsize__`` counts its terminating NUL). Checked on live
+    objects; None where that does not hold (another interpreter), so :func:`in_place` joins instead."""
+    if sys.implementation.name != "cpython":
+        return None
+    offset = bytes.__basicsize__ - 1
+    probes = [bytes(range(256)) * 4, b"\x93" * 9000]
+    return offset if all(ctypes.string_at(id(b) + offset, len(b)) == b for b in probes) else None
+
+
+_BYTES_DATA_OFFSET = _bytes_data_offset()
+
+
+def in_place(payloads: Sequence[bytes]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(buf, starts, ends)`` for :func:`scan` and :func:`gather` that read the payloads where they
+    are: ``buf`` spans the memory from the lowest payload to the end of the highest, and only the
+    payloads' own bytes are ever read. Joining them first (:func:`joined`) copied every byte a second
+    time into fresh pages, a tenth of the ingest's time. The payloads must be exact ``bytes`` and stay
+    referenced while the arrays are used."""
+    if _BYTES_DATA_OFFSET is None or not payloads:
+        return joined(payloads)
+    n = len(payloads)
+    starts = np.fromiter(map(id, payloads), np.int64, n)
+    starts += _BYTES_DATA_OFFSET
+    ends = starts + np.fromiter(map(len, payloads), np.int64, n)
+    base = int(starts.min())
+    buf = np.asarray(_Span(base, int(ends.max()) - base))
+    starts -= base
+    ends -= base
+    return buf, starts, ends
 
 
 def gather(buf: np.ndarray, accept: np.ndarray, pos: np.ndarray, cells: np.ndarray,
@@ -392,6 +443,6 @@ def warm() -> None:
                       layers={name: StatsLayer.from_cellstats(k, stats) for name in limits.STATS_LAYERS},
                       slip=SlipLayer(k=k.astype("<u2"), footholds=np.ones(2, "<u4"), events=np.zeros(2, "<u4")))
     payload = encode(delta)
-    buf = np.frombuffer(payload, np.uint8)
-    ok, _seq, _t, pos, cells, _group, _reps = scan(buf, np.array([0, len(payload)], np.int64))
+    buf, starts, ends = in_place([payload])
+    ok, _seq, _t, pos, cells, _group, _reps = scan(buf, starts, ends)
     gather(buf, ok, pos, cells)

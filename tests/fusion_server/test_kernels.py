@@ -17,6 +17,11 @@ from schemas.geometry import CELLS_PER_TILE
 from schemas.limits import SLIP_LAYER, STATS_LAYERS
 
 
+def one_per_segment(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(seg_slot, offsets, k)`` with entry j alone in segment j, into slot ``g[j] // 1024``."""
+    return g // CELLS_PER_TILE, np.arange(g.shape[0] + 1, dtype=np.int64), (g % CELLS_PER_TILE).astype("<u2")
+
+
 def entries(rng: np.random.Generator, count: int, slots: int, cells: int) -> tuple[np.ndarray, dict[str, np.ndarray]]:
     """``count`` entries (wire dtypes) into ``cells`` distinct cells of each slot, repeats likely."""
     g = rng.integers(0, slots, count) * CELLS_PER_TILE + rng.integers(0, cells, count)
@@ -29,20 +34,26 @@ def entries(rng: np.random.Generator, count: int, slots: int, cells: int) -> tup
 
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), count=st.integers(1, 600), slots=st.integers(1, 4),
-       cells=st.integers(1, 40))
-def test_the_kernel_is_merge_at_entry_by_entry(seed: int, count: int, slots: int, cells: int) -> None:
+       cells=st.integers(1, 40), segments=st.integers(1, 50))
+def test_the_kernel_is_merge_at_entry_by_entry(seed: int, count: int, slots: int, cells: int, segments: int) -> None:
     rng = np.random.default_rng(seed)
     pool = TilePool(capacity=2)
     made = [pool.new() for _ in range(slots + 1)]
     rows = np.asarray([row for row, _ in made[1:]][::-1], np.int64)  # slot s = pool row rows[s]
     g, values = entries(rng, count, slots, cells)
+    cuts = np.sort(rng.integers(0, count + 1, segments - 1))
+    offsets = np.concatenate([[0], cuts, [count]]).astype(np.int64)
+    seg_slot = rng.integers(-1, slots, segments)  # -1: a segment not applied (skipped)
+    k = (g % CELLS_PER_TILE).astype("<u2")
     want = [made[int(rows[s])][1].stats["elevation"].copy() for s in range(slots)]
-    for j in range(count):  # the reference: one entry at a time, in order
-        s, c = int(g[j]) // CELLS_PER_TILE, int(g[j]) % CELLS_PER_TILE
-        one = CellStats(values["n"][j:j + 1].astype(np.int64), values["mean"][j:j + 1], values["m2"][j:j + 1],
-                        values["min"][j:j + 1].astype(np.float64), values["max"][j:j + 1].astype(np.float64))
-        want[s].merge_at([c], one)
-    pool.merge("elevation", rows, g, values, slots)
+    for seg in range(segments):  # the reference: one entry at a time, in order
+        for j in range(offsets[seg], offsets[seg + 1]):
+            if seg_slot[seg] < 0:
+                continue
+            one = CellStats(values["n"][j:j + 1].astype(np.int64), values["mean"][j:j + 1], values["m2"][j:j + 1],
+                            values["min"][j:j + 1].astype(np.float64), values["max"][j:j + 1].astype(np.float64))
+            want[int(seg_slot[seg])].merge_at([int(k[j])], one)
+    pool.merge("elevation", rows, seg_slot, offsets, k, values)
     for s in range(slots):
         got = pool.tiles[int(rows[s])].stats["elevation"]
         for f in STATS_FIELDS:  # the same operations in the same order: equal to the last bit
@@ -62,10 +73,10 @@ def test_the_kernel_equals_the_numpy_closed_form() -> None:
         g, values = entries(rng, 3000, 2, 200)
         slip = {"footholds": rng.integers(0, 5, 3000).astype("<u4"), "events": rng.integers(0, 2, 3000).astype("<u4")}
         for name in STATS_LAYERS[:2]:
-            pools[0].merge(name, rows, g, values, 2)
-            pools[1].merge_numpy(name, rows, g, values, 2)
-        pools[0].merge(SLIP_LAYER, rows, g, slip, 2)
-        pools[1].merge_numpy(SLIP_LAYER, rows, g, slip, 2)
+            pools[0].merge(name, rows, *one_per_segment(g), values)
+            pools[1].merge_numpy(name, rows, *one_per_segment(g), values)
+        pools[0].merge(SLIP_LAYER, rows, *one_per_segment(g), slip)
+        pools[1].merge_numpy(SLIP_LAYER, rows, *one_per_segment(g), slip)
     for name in STATS_LAYERS[:2]:
         got, want = pools[0].arrays[name], pools[1].arrays[name]
         for f in ("n", "min", "max"):
@@ -81,14 +92,22 @@ def test_indices_are_checked_before_the_compiled_code_runs() -> None:
     pool.new()
     rows = np.array([0], np.int64)
     _, values = entries(np.random.default_rng(1), 2, 1, 2)
+    two = np.array([0, 2], np.int64)  # one segment of two cells
     with pytest.raises(IndexError):
-        pool.merge("cot", rows, np.array([0, CELLS_PER_TILE], np.int64), values, 1)  # past the one slot
+        pool.merge("cot", rows, np.array([1], np.int64), two, np.array([0, 1], "<u2"), values)  # past the one slot
     with pytest.raises(IndexError):
-        pool.merge("cot", rows, np.array([-1, 0], np.int64), values, 1)
+        pool.merge("cot", rows, np.array([0], np.int64), two, np.array([0, CELLS_PER_TILE], np.int64), values)
     with pytest.raises(IndexError):
-        pool.merge("cot", np.array([5], np.int64), np.array([0, 1], np.int64), values, 1)  # no pool row 5
+        pool.merge("cot", rows, np.array([0], np.int64), two, np.array([-1, 0], np.int64), values)
+    with pytest.raises(IndexError):
+        pool.merge("cot", np.array([5], np.int64), np.array([0], np.int64), two, np.array([0, 1], "<u2"),
+                   values)  # no pool row 5
     with pytest.raises(ValueError):
-        pool.merge("cot", rows, np.array([0], np.int64), values, 1)  # two values, one index
+        pool.merge("cot", rows, np.array([0], np.int64), np.array([0, 1], np.int64), np.array([0], "<u2"),
+                   values)  # two values, one cell
+    with pytest.raises(ValueError):
+        pool.merge("cot", rows, np.array([0, 0], np.int64), np.array([0, 2, 1], np.int64), np.array([0, 1], "<u2"),
+                   values)  # offsets that fall
     assert (pool.arrays["cot"]["n"] == 0).all()
 
 

@@ -64,8 +64,9 @@ def test_copy_rows_are_independent_of_the_pool() -> None:
     assert pool.copy_rows([]) == []
 
 
-@pytest.mark.parametrize("dense_fill", [0, 10**9])  # never / always the whole-row merge
-def test_merge_equals_tiledata_merge(dense_fill: int, monkeypatch: pytest.MonkeyPatch) -> None:
+@pytest.mark.parametrize(("method", "dense_fill"), [("merge", 0), ("merge_numpy", 0), ("merge_numpy", 10**9)])
+def test_merge_equals_tiledata_merge(method: str, dense_fill: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The kernel and numpy's closed form (never / always over whole rows) agree with TileData.merge."""
     monkeypatch.setattr(tile_pool, "_DENSE_FILL", dense_fill)
     rng = np.random.default_rng(3)
     pool = TilePool()
@@ -83,16 +84,19 @@ def test_merge_equals_tiledata_merge(dense_fill: int, monkeypatch: pytest.Monkey
         for _ in range(2):
             k, part = random_tile(rng, 40)
             ks.append(k)
-            slots.append(np.full(k.shape[0], slot))
+            slots.append(slot)
             parts.append((k, part))
             want[len(rows) - 1 - slot].merge(part)
-    g = np.concatenate(slots) * CELLS_PER_TILE + np.concatenate(ks)
+    seg_slot = np.asarray(slots, np.int64)
+    offsets = np.concatenate([[0], np.cumsum([k.shape[0] for k in ks])]).astype(np.int64)
+    k_all = np.concatenate(ks)
+    merge = getattr(pool, method)
     for name in STATS_LAYERS:
         values = {f: np.concatenate([getattr(p.stats[name], f)[k] for k, p in parts]) for f in tile_pool.STATS_FIELDS}
         values["n"] = values["n"].astype("<u4")
         values["min"], values["max"] = values["min"].astype("<f4"), values["max"].astype("<f4")
-        pool.merge(name, slot_rows, g, values, len(slot_rows))
+        merge(name, slot_rows, seg_slot, offsets, k_all, values)
     slip = {f: np.concatenate([getattr(p, f)[k] for k, p in parts]).astype("<u4") for f in tile_pool.SLIP_FIELDS}
-    pool.merge(SLIP_LAYER, slot_rows, g, slip, len(slot_rows))
+    merge(SLIP_LAYER, slot_rows, seg_slot, offsets, k_all, slip)
     for row, expected in zip(rows, want, strict=True):
         assert_same(pool.tiles[row], expected)

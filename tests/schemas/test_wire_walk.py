@@ -20,9 +20,7 @@ MUTATE = settings(max_examples=300, deadline=None, suppress_health_check=[Health
 
 
 def scan(payloads: list[bytes]) -> tuple[np.ndarray, ...]:
-    starts = np.zeros(len(payloads) + 1, np.int64)
-    np.cumsum([len(p) for p in payloads], out=starts[1:])
-    return walk.scan(np.frombuffer(b"".join(payloads), np.uint8), starts)
+    return walk.scan(*walk.joined(payloads))
 
 
 def canonical(seq: int = 1, **over: Any) -> bytes:
@@ -40,6 +38,28 @@ def test_the_walk_reads_canonical_bodies_and_groups_them_by_header() -> None:
     assert cells[3, names.index("elevation")] == 0 and cells[3, names.index(limits.SLIP_LAYER)] == 3
     batch = assert_agrees(payloads)
     assert batch.slow == []
+
+
+def test_payloads_read_in_place_scan_as_when_joined() -> None:
+    """in_place reads each payload where it lies (CPython: no copy); the walk sees what it sees in a
+    joined buffer: the same verdicts, values and groups, and field positions that hold the same bytes."""
+    assert walk._BYTES_DATA_OFFSET is not None  # this interpreter takes the in-place path
+    payloads = [canonical(1), canonical(2, t=7.5), b"\x80", canonical(1, agent="b"), canonical(3, layers={})]
+    buf, starts, ends = walk.in_place(payloads)
+    assert [bytes(buf[s:e]) for s, e in zip(starts, ends, strict=True)] == payloads
+    here = walk.scan(buf, starts, ends)
+    there = walk.scan(*walk.joined(payloads))
+    for name, a, b in zip(("ok", "seq", "t"), here[:3], there[:3], strict=True):
+        np.testing.assert_array_equal(a, b, err_msg=name)
+    np.testing.assert_array_equal(here[4], there[4])  # cells
+    np.testing.assert_array_equal(here[5], there[5])  # group
+    ok = here[0]
+    arrays_here, _ = walk.gather(buf, ok, here[3], here[4])
+    arrays_there, _ = walk.gather(walk.joined(payloads)[0], ok, there[3], there[4])
+    assert arrays_here.keys() == arrays_there.keys()
+    for name, fields in arrays_here.items():
+        for f, a in fields.items():
+            np.testing.assert_array_equal(a, arrays_there[name][f], err_msg=f"{name}.{f}")
 
 
 def test_what_the_walk_does_not_vouch_for_goes_the_general_way() -> None:
