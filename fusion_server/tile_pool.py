@@ -121,7 +121,8 @@ class TilePool:
 
     A CellStats layer's cells are records (:data:`STATS_CELL`: a cell's five fields side by side), so
     merging an entry touches one cache line, not five: with the rows of many contributions far larger
-    than the CPU's caches, that made the merge 1.7x as fast. Each tile's :class:`TileData` is a view of
+    than the CPU's caches (64 contributions: 10 MB), the kernel alone went from 17.6 to 10.3 ns an
+    entry, the ingest's merge from 5.5 to 4.5 µs a delta. Each tile's :class:`TileData` is a view of
     its row (strided field views of the records), so the read side sees plain TileData while a merge
     batch reaches every touched cell of every touched tile in one compiled pass — no per-tile numpy
     calls. Growing reallocates (doubling) and rebinds the views in place; nothing outside this module
