@@ -4,7 +4,8 @@
 slip detector, the foothold tracker (elevation + slip counters), the GIA margins and the windowed CoT,
 and adds their observations to :attr:`ScoutPipeline.grid` under docs/design.md's rules:
 
-- contact metrics at the foot contact point, one observation per foothold (elevation = mean of its
+- contact metrics at the foot contact point, one observation per foothold — a stance as the slip
+  detector bridges it, so a chattering contact flag is still one foothold — (elevation = mean of its
   non-slipping samples at their mean xy; ``footholds`` +1 and ``events`` += its slip onsets at the
   touchdown point), emitted when the foothold closes;
 - body metrics at the CoM projection: GIIM/GIAM sampled on a fixed 20 Hz mission-time grid (the first
@@ -164,7 +165,7 @@ class ScoutPipeline:
         )
 
         footholds = self.footholds.update(
-            t, contact, contact_p_w, slip.valid, slip.touchdown, slip.liftoff, slip.onset
+            t, slip.stance, contact_p_w, slip.valid, slip.stance_start, slip.stance_end, slip.onset
         )
         self._map_footholds(footholds, t_last)
 

@@ -463,9 +463,9 @@ def _cell_classes(terrain: Any, ix: np.ndarray, iy: np.ndarray, res_m: float) ->
 
 def slope_counts(cache: Path, data: RunData, config: SlipConfig) -> dict[str, int]:
     """The run's frames (up to the scored span's end) replayed through a fresh agent pipeline with
-    ``config``; the footholds and slip events its map holds in the sloped and in the flat cells (cells at
-    the agent's estimated positions, classes by the true terrain); and, as a cross-check, the truth's
-    stances and slip events in both, by each stance's mean true contact point."""
+    ``config``; the footholds and slip events its map holds in all, in the sloped and in the flat cells
+    (cells at the agent's estimated positions, classes by the true terrain); and, as a cross-check, the
+    truth's stances and slip events in all and in both classes, by each stance's mean true contact point."""
     from agent.pipeline import ScoutPipeline
     from sim_fleet.terrains.registry import make_terrain
 
@@ -485,7 +485,8 @@ def slope_counts(cache: Path, data: RunData, config: SlipConfig) -> dict[str, in
     ix0, iy0 = round(fh.origin[0] / fh.res), round(fh.origin[1] / fh.res)
     sloped, flat = _cell_classes(terrain, ix0 + cols, iy0 + rows, fh.res)
     f, e = fh.data[rows, cols], np.nan_to_num(ev.data[rows, cols])
-    out = {"sloped_footholds": int(f[sloped].sum()), "sloped_events": int(e[sloped].sum()),
+    out = {"footholds": int(f.sum()), "events": int(e.sum()),
+           "sloped_footholds": int(f[sloped].sum()), "sloped_events": int(e[sloped].sum()),
            "flat_footholds": int(f[flat].sum()), "flat_events": int(e[flat].sum())}
     with np.load(truth_path(cache, run)) as tr:
         t, cp = tr["t"], tr["contact_p"]
@@ -501,7 +502,8 @@ def slope_counts(cache: Path, data: RunData, config: SlipConfig) -> dict[str, in
         k = np.floor(xy[good] / fh.res).astype(np.int64)
         t_sl[good], t_fl[good] = _cell_classes(terrain, k[:, 0], k[:, 1], fh.res)
     slip = st.is_slip
-    out.update({"truth_sloped_stances": int(t_sl.sum()), "truth_sloped_events": int((slip & t_sl).sum()),
+    out.update({"truth_stances": len(st), "truth_events": int(slip.sum()),
+                "truth_sloped_stances": int(t_sl.sum()), "truth_sloped_events": int((slip & t_sl).sum()),
                 "truth_flat_stances": int(t_fl.sum()), "truth_flat_events": int((slip & t_fl).sum())})
     return out
 
@@ -607,12 +609,28 @@ def tune_and_score(cache: Path, runs: Sequence[SlipRun], sweep: Mapping[str, Map
                 and not val.patch_free.false_per_min > ACCEPT_FALSE_PER_MIN)
             result["modes"][mode]["enough_events"] = v.slip_events >= POOL_MIN_EVENTS
     default_cfg = SlipConfig(**{**SlipConfig().model_dump(), **result["modes"][default_mode]["chosen"]})
+    mapped = {d.run.name: slope_counts(cache, d, default_cfg) for d in validation}
+    result["footholds_vs_stances"] = footholds_vs_stances(mapped)
     slope_runs = [d for d in validation if d.run.terrain == SLOPE_TEST_TERRAIN and d.run.patch_free]
     if slope_runs:
-        counts = [slope_counts(cache, d, default_cfg) for d in slope_runs]
+        counts = [mapped[d.run.name] for d in slope_runs]
         result["slope_vs_flat"] = {"terrain": SLOPE_TEST_TERRAIN, "seeds": [d.run.seed for d in slope_runs],
                                    "mode": default_mode, "per_run": counts, **slope_test(counts)}
     return result
+
+
+def footholds_vs_stances(mapped: Mapping[str, Mapping[str, int]]) -> dict[str, Any]:
+    """The slip layer's counts against the truth's, per run and pooled: footholds against stances, and
+    the rate a planner reads (events over footholds) against the true share of slipping stances."""
+    keys = ("footholds", "events", "truth_stances", "truth_events")
+    pooled = {k: int(sum(c[k] for c in mapped.values())) for k in keys}
+
+    def rates(c: Mapping[str, int]) -> dict[str, float]:
+        return {"map_rate": c["events"] / c["footholds"] if c["footholds"] else math.nan,
+                "true_rate": c["truth_events"] / c["truth_stances"] if c["truth_stances"] else math.nan}
+
+    return {"per_run": {name: {**{k: c[k] for k in keys}, **rates(c)} for name, c in mapped.items()},
+            "pooled": {**pooled, **rates(pooled)}}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -11,8 +11,13 @@ same: per foothold this module keeps
   the foothold's elevation observation and where it lands. A foothold with no valid sample gives no
   elevation (it still counts for slip).
 
-A foothold is emitted when it is closed: at liftoff, or by :meth:`FootholdTracker.flush` (shutdown);
-after a flush the rest of that stance is ignored until the next touchdown.
+A foothold is a *stance* as the slip detector bridges it (contact with losses shorter than its
+``contact_gap_s``), not a run of the raw contact flag: a foot sliding on slippery ground chatters in
+and out of contact every few ms, and counting the flag's touchdowns made one stance several footholds
+(735 flag touchdowns for 134 stances on a ``ramp:20`` recording), so the slip layer's rate, events over
+footholds, came out 3-5 times too low. A foothold is emitted when it is closed: when its stance ends,
+or by :meth:`FootholdTracker.flush` (shutdown); after a flush the rest of that stance is ignored until
+the next stance starts.
 """
 
 from __future__ import annotations
@@ -69,21 +74,24 @@ class FootholdTracker:
     def update(
         self,
         t_s: FloatArray,
-        contact: BoolArray,
+        stance: BoolArray,
         contact_p_w_m: FloatArray,
         valid: BoolArray,
-        touchdown: BoolArray,
-        liftoff: BoolArray,
+        start: BoolArray,
+        end: BoolArray,
         onset: BoolArray,
     ) -> Footholds:
         """One batch: (N,) times, (N, 4) masks, (N, 4, 3) contact points; returns the closed footholds.
+        ``stance``, ``start`` and ``end`` are the stances and their first and first-after frames
+        (:class:`~agent.estimators.slip.SlipOutput`'s); ``start`` frames are contact frames, whose
+        contact point is the foothold's touchdown point.
 
         Vectorised over feet and samples: every (foot, stance-within-batch) pair gets a key, and the
         sums are bincounts over those keys; key ``f*(N+1)`` is the stance carried from the last batch.
         """
         n = len(t_s)
         stride = n + 1
-        run = np.cumsum(touchdown, axis=0)
+        run = np.cumsum(start, axis=0)
         key = run + np.arange(4)[None, :] * stride
         size = 4 * stride
         kf = key.ravel()
@@ -95,7 +103,7 @@ class FootholdTracker:
         )
         ev = np.bincount(kf, weights=onset.ravel().astype(np.float64), minlength=size).astype(np.int64)
         td_xy = np.zeros((size, 2))
-        td_xy[key[touchdown]] = contact_p_w_m[touchdown][:, :2]
+        td_xy[key[start]] = contact_p_w_m[start][:, :2]
         carry = np.arange(4) * stride
         live = np.ones(size, bool)
         live[carry] = self._open
@@ -105,13 +113,13 @@ class FootholdTracker:
         ev[carry[open_]] += self._events[open_]
         td_xy[carry[open_]] = self._td_xy[open_]
 
-        lo_i, lo_f = np.nonzero(liftoff)
+        lo_i, lo_f = np.nonzero(end)
         lo_key = key[lo_i, lo_f]
         emit = live[lo_key]
         lo_i, lo_f, lo_key = lo_i[emit], lo_f[emit], lo_key[emit]
         live[lo_key] = False
         last = key[-1]
-        self._open = contact[-1] & live[last]
+        self._open = stance[-1] & live[last]
         self._td_xy = np.where(self._open[:, None], td_xy[last], 0.0)
         self._n = np.where(self._open, cnt[last], 0).astype(np.int64)
         self._sum = np.where(self._open[:, None], sums[last], 0.0).astype(np.float64)

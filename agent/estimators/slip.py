@@ -36,7 +36,8 @@ Choices beyond the paper (all in :class:`agent.config.SlipConfig`):
   the rest of that stance).
 
 An *event* is a rising edge of β; the detector also reports touchdowns and liftoffs of the contact flag
-(unbridged), and ``valid`` — the contact samples that are neither slipping nor blanked, which feed
+(unbridged), the stances (bridged: what a foothold is, for the slip layer's counts and the elevation
+observations), and ``valid`` — the contact samples that are neither slipping nor blanked, which feed
 elevation. ``beta`` is reported on contact samples only.
 """
 
@@ -64,12 +65,15 @@ class SlipOutput:
 
     beta: BoolArray  # slip flag β (contact samples only)
     onset: BoolArray  # rising edges of β (events)
-    touchdown: BoolArray  # first contact frame of a foothold
+    touchdown: BoolArray  # first contact frame after a frame without contact (the flag's edges)
     liftoff: BoolArray  # first frame without contact after a contact
     valid: BoolArray  # contact, not blanked, not slipping
     dv: FloatArray  # ΔV (NaN without contact)
     dp_m: FloatArray  # ΔP (NaN without contact)
     eps_v: FloatArray  # (N,) threshold used at each frame
+    stance: BoolArray  # contact, or a loss of it still shorter than contact_gap_s (bridged)
+    stance_start: BoolArray  # first frame of a stance (a touchdown after a loss that was not bridged)
+    stance_end: BoolArray  # first frame after a stance (its loss has lasted contact_gap_s)
 
 
 def predicted_foot_velocity_base(
@@ -278,4 +282,6 @@ class SlipDetector:
         swing = ~contact
         dv = np.where(swing, np.nan, dv)
         dp = np.where(swing, np.nan, dp)
-        return SlipOutput(beta & contact, onset, touchdown, liftoff, valid, dv, dp, eps_frame)
+        stance_end = ~stance & prev_stance
+        return SlipOutput(beta & contact, onset, touchdown, liftoff, valid, dv, dp, eps_frame, stance, start,
+                          stance_end)

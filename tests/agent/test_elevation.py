@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from stance_reference import stances
 
 from agent.config import SlipConfig
 from agent.estimators.elevation import Footholds, FootholdTracker, contact_points_world
@@ -17,17 +18,24 @@ def robot() -> RobotModel:
     return RobotModel.load("laikago")
 
 
-def footholds(robot: RobotModel, trace: SyntheticTrace) -> tuple[Footholds, FootholdTracker]:
+def footholds(robot: RobotModel, trace: SyntheticTrace, chatter_every: int = 0) -> tuple[Footholds, FootholdTracker]:
+    """The tracker fed as the pipeline feeds it; with ``chatter_every`` the contact flag drops out for
+    one frame every that many frames of a stance (a sliding foot's chatter)."""
     det, tracker = SlipDetector(SlipConfig()), FootholdTracker()
     outs = []
+    frame = 0
     for fr in trace.frames:
         kin = robot.evaluate(fr.q, fr.qd)
         rot = quat_to_rot(fr.base_q)
         c = fr.contact.astype(bool)
+        if chatter_every:
+            drop = (frame + np.arange(c.shape[0])) % chatter_every == chatter_every // 2
+            c = c & ~drop[:, None]
+        frame += c.shape[0]
         v_b = np.einsum("nji,nj->ni", rot, fr.base_v)
         s = det.update(fr.t, c, kin.foot_p_base_m, kin.foot_v_base_mps, v_b, fr.base_w)
         pts = contact_points_world(fr.base_p, rot, kin.foot_p_base_m, robot.foot_radius_m)
-        outs.append(tracker.update(fr.t, c, pts, s.valid, s.touchdown, s.liftoff, s.onset))
+        outs.append(tracker.update(fr.t, s.stance, pts, s.valid, s.stance_start, s.stance_end, s.onset))
     cat = Footholds(*(np.concatenate([getattr(o, k) for o in outs]) for k in Footholds.__dataclass_fields__))
     return cat, tracker
 
@@ -42,7 +50,8 @@ def test_contact_points_world() -> None:
 def test_flat_ground(robot: RobotModel) -> None:
     trace = trot_trace(robot, TrotSpec(duration_s=3.0))
     fh, _ = footholds(robot, trace)
-    closed_stances = int((trace.contact[:-1] & ~trace.contact[1:]).sum())
+    closed_stances, _ = stances(trace.t_s, trace.contact, SlipConfig().contact_gap_s)
+    assert closed_stances >= 4 * 4
     assert fh.foot.size == closed_stances
     assert np.all(fh.n_valid >= 20)  # the first two started mid-stance at t = 0
     np.testing.assert_allclose(fh.z_m, 0.0, atol=1e-9)
@@ -73,8 +82,24 @@ def test_slipping_samples_are_left_out(robot: RobotModel) -> None:
 def test_flush_closes_open_footholds(robot: RobotModel) -> None:
     trace = trot_trace(robot, TrotSpec(duration_s=1.0))
     _, tracker = footholds(robot, trace)
-    open_feet = int(trace.contact[-1].sum())
+    open_feet = int(stances(trace.t_s, trace.contact, SlipConfig().contact_gap_s)[1].sum())
     flushed = tracker.flush()
     assert flushed.foot.size == open_feet
     np.testing.assert_allclose(flushed.z_m, 0.0, atol=1e-9)
     assert tracker.flush().foot.size == 0
+
+
+def test_a_chattering_contact_flag_is_still_one_foothold_a_stance(robot: RobotModel) -> None:
+    """A foot whose contact flag drops out every few ms (a sliding foot's chatter) stands once: one
+    foothold per stance, at the same ground, not one per flag touchdown."""
+    trace = trot_trace(robot, TrotSpec(duration_s=3.0))
+    steady, _ = footholds(robot, trace)
+    chattering, _ = footholds(robot, trace, chatter_every=9)
+    flag = trace.contact & ~(np.arange(trace.t_s.size) % 9 == 9 // 2)[:, None]  # as footholds() drops it
+    flag_touchdowns = int((flag[1:] & ~flag[:-1]).sum())
+    assert chattering.foot.size == steady.foot.size
+    assert flag_touchdowns > 5 * chattering.foot.size
+    np.testing.assert_array_equal(chattering.foot, steady.foot)
+    np.testing.assert_allclose(chattering.td_x_m, steady.td_x_m, atol=1e-9)
+    np.testing.assert_allclose(chattering.z_m, 0.0, atol=1e-9)
+    assert np.all(chattering.n_valid > 0) and np.all(chattering.n_valid <= steady.n_valid)

@@ -6,6 +6,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from stance_reference import stances
 
 from agent.config import AgentConfig, SlipConfig
 from agent.kinematics import RobotModel
@@ -60,7 +61,7 @@ def test_flush_maps_the_open_footholds(robot: RobotModel, trace: SyntheticTrace)
     pipe = run(robot, trace)
     before = pipe.counters.footholds
     fh = pipe.flush()
-    assert fh.foot.size == int(trace.contact[-1].sum())
+    assert fh.foot.size == int(stances(trace.t_s, trace.contact, SlipConfig().contact_gap_s)[1].sum())
     assert pipe.counters.footholds == before + fh.foot.size
 
 

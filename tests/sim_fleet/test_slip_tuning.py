@@ -28,6 +28,7 @@ from sim_fleet.slip_tuning import (
     ReplayCache,
     Scored,
     choose,
+    footholds_vs_stances,
     grid_settings,
     poisson_rate_test,
     slope_test,
@@ -177,3 +178,30 @@ def test_slope_test_pools_runs_by_adding_counts() -> None:
     assert four["map"]["passed"] and four["map"]["p_value"] == pytest.approx((1 / 3) ** 24)
     assert four["truth"]["passed"]
     assert math.isnan(slope_test([{**run, "flat_footholds": 0}])["map"]["p_value"])
+
+
+def test_the_maps_footholds_are_the_true_stances(tiny_case: tuple[list[ProprioFrames], Stances, float],
+                                                 robot: RobotModel) -> None:
+    """On a sliding MuJoCo walk the nominal contact flag chatters; the map still counts one foothold per
+    stance (the truth bridges gaps under 60 ms, the tracker under 0.1 s), not one per flag touchdown."""
+    frames, stances, _ = tiny_case
+    pipeline = ScoutPipeline(robot, AgentConfig(mission="m", agent="a", robot="laikago"))
+    for f in frames:
+        pipeline.step(f)
+    pipeline.flush()
+    contact = np.concatenate([f.contact for f in frames]).astype(bool)
+    flag_touchdowns = int((contact[1:] & ~contact[:-1]).sum())
+    footholds = pipeline.counters.footholds
+    assert flag_touchdowns > 5 * len(stances)  # the chatter this guards against is there (416 for 46)
+    # 41 footholds for 46 stances here: a loss of 60-100 ms ends the truth's stance, not the tracker's
+    assert abs(footholds - len(stances)) <= 0.15 * len(stances)
+
+
+def test_footholds_vs_stances_pools_counts_and_rates() -> None:
+    mapped = {"a": {"footholds": 10, "events": 2, "truth_stances": 12, "truth_events": 3, "other": 5},
+              "b": {"footholds": 30, "events": 6, "truth_stances": 28, "truth_events": 7, "other": 1}}
+    out = footholds_vs_stances(mapped)
+    assert out["pooled"] == {"footholds": 40, "events": 8, "truth_stances": 40, "truth_events": 10,
+                             "map_rate": 0.2, "true_rate": 0.25}
+    assert out["per_run"]["a"]["true_rate"] == pytest.approx(0.25) and "other" not in out["per_run"]["a"]
+    assert math.isnan(footholds_vs_stances({"c": {**mapped["a"], "footholds": 0}})["pooled"]["map_rate"])
