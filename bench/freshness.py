@@ -8,8 +8,10 @@ wall time of its lift-off (the mission time it closed at, on the paced clock) an
 its touchdown cell then has in the scout's own grid go to a poller process (spawned), which reads the
 slip footholds raster around the pending cells (one request) every ``--poll-s`` until the server's
 count has caught up in each. The freshness is
-that moment minus the lift-off: it includes the batching (≤ 0.1 s), the wait for the next publish, the
-transport, the ingest and the poll period (the resolution).
+that moment minus the lift-off: it includes the stance's end (a foothold closes ``contact_gap_s``,
+0.1 s, after the foot's last contact, since a contact loss shorter than that is bridged), the batching
+(≤ 0.1 s), the wait for the next publish, the transport, the ingest and the poll period (the
+resolution).
 
 Prints one JSON object: p50 / p95 / max (ms) over every foothold, and their number.
 """
@@ -149,6 +151,7 @@ def main(argv: list[str] | None = None) -> int:
             settings = AgentSettings(mission=MISSION, agent=AGENT, robot="laikago", connect=[endpoint],
                                      publish_period_s=args.publish_period_s)
             pipeline = ScoutPipeline(robot, settings.agent_config())
+            gap_s = pipeline.config.slip.contact_gap_s  # a foothold closes this long after its lift-off
             footholds = 0
             with AgentNode(settings, pipeline) as node:
                 wall0 = time.monotonic() + 1.0  # mission time t0 happens a second from now
@@ -166,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
                             tx, ty = tile_of_cell(ix, iy)
                             tile = pipeline.grid.tile_data(int(tx), int(ty))
                             target = int(tile.footholds[int(flat_index(ix, iy))]) if tile is not None else 1
-                            items.append((wall0 + t_s - t0, x, y, target))
+                            items.append((wall0 + t_s - gap_s - t0, x, y, target))  # the last contact
                     node.poll(frames)
                     for item in items:
                         todo.put(item)
