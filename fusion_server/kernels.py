@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from fusion_server.tile_pool import STATS_CELL
+from schemas.cellstats import CELL_RECORD
 from schemas.geometry import CELLS_PER_TILE
 from schemas.wire import walk
 
@@ -99,7 +99,7 @@ def warm() -> float:
     offsets = np.array([0, 1], np.int64)
     k = np.zeros(1, "<u2")
     values = [np.ones(1, d) for d in ("<u4", "<f8", "<f8", "<f4", "<f4")]
-    merge_stats(np.zeros((1, CELLS_PER_TILE), STATS_CELL), rows, seg_slot, offsets, k, *values)
+    merge_stats(np.zeros((1, CELLS_PER_TILE), CELL_RECORD), rows, seg_slot, offsets, k, *values)
     counts = np.zeros((1, CELLS_PER_TILE), np.int64)
     merge_slip(counts, counts.copy(), rows, seg_slot, offsets, k, np.ones(1, "<u4"), np.ones(1, "<u4"))
     return time.perf_counter() - t0

@@ -12,15 +12,14 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
-from schemas.cellstats import CellStats
+from schemas.cellstats import CELL_RECORD, CellStats
 from schemas.geometry import CELLS_PER_TILE
 from schemas.limits import SLIP_LAYER, STATS_LAYERS
 from schemas.tile import TileData
 
 STATS_FIELDS = ("n", "mean", "m2", "min", "max")
 SLIP_FIELDS = ("footholds", "events")
-STATS_CELL = np.dtype([("n", np.int64), *((f, np.float64) for f in STATS_FIELDS[1:])])
-"""One CellStats cell of the pool: its fields side by side (40 bytes)."""
+assert CELL_RECORD.names == STATS_FIELDS
 IntArray = npt.NDArray[np.int64]
 _K_BITS = CELLS_PER_TILE.bit_length() - 1
 _K_MASK = CELLS_PER_TILE - 1
@@ -119,7 +118,7 @@ def _merge_dense(fields: dict[str, np.ndarray], rows: IntArray, g: IntArray, val
 class TilePool:
     """Every contribution tile of a mission map as one row of per-layer 2-D arrays.
 
-    A CellStats layer's cells are records (:data:`STATS_CELL`: a cell's five fields side by side), so
+    A CellStats layer's cells are records (:data:`CELL_RECORD`: a cell's five fields side by side), so
     merging an entry touches one cache line, not five: with the rows of many contributions far larger
     than the CPU's caches (64 contributions: 10 MB), the kernel alone went from 17.6 to 10.3 ns an
     entry, the ingest's merge from 5.5 to 4.5 µs a delta. Each tile's :class:`TileData` is a view of
@@ -132,7 +131,7 @@ class TilePool:
     def __init__(self, capacity: int = 16) -> None:
         self.tiles: list[TileData] = []
         self.cells: dict[str, np.ndarray] = {}
-        """Per CellStats layer: the rows as one array of :data:`STATS_CELL` records."""
+        """Per CellStats layer: the rows as one array of :data:`CELL_RECORD` records."""
         self.arrays: dict[str, dict[str, np.ndarray]] = {}
         """Per layer and field: the rows as a 2-D array (for CellStats layers a view of ``cells``)."""
         self._allocate(capacity)
@@ -141,7 +140,7 @@ class TilePool:
         old, used = self.arrays, len(self.tiles)
         self.cells = {}
         for name in STATS_LAYERS:
-            cells = self.cells[name] = np.zeros((capacity, CELLS_PER_TILE), STATS_CELL)
+            cells = self.cells[name] = np.zeros((capacity, CELLS_PER_TILE), CELL_RECORD)
             cells["min"], cells["max"] = np.inf, -np.inf
         self.arrays = {name: {f: cells[f] for f in STATS_FIELDS} for name, cells in self.cells.items()}
         self.arrays[SLIP_LAYER] = {f: np.zeros((capacity, CELLS_PER_TILE), np.int64) for f in SLIP_FIELDS}
@@ -229,4 +228,4 @@ def overwrite(dst: TileData, src: TileData) -> None:
     dst.events[...] = src.events
 
 
-__all__ = ["SLIP_FIELDS", "STATS_CELL", "STATS_FIELDS", "IntArray", "TilePool", "overwrite"]
+__all__ = ["SLIP_FIELDS", "STATS_FIELDS", "IntArray", "TilePool", "overwrite"]

@@ -19,6 +19,11 @@ import numpy.typing as npt
 
 FloatArray = npt.NDArray[np.float64]
 CountArray = npt.NDArray[np.int64]
+CELL_RECORD = np.dtype([("n", np.int64), ("mean", np.float64), ("m2", np.float64), ("min", np.float64),
+                        ("max", np.float64)])
+"""One cell's statistics side by side, in CellStats's dtypes (40 bytes): how the fusion server's tile
+pool lays out its cells, so that merging an entry touches one cache line; ``records[f]`` is a field's
+(strided) array, a CellStats view of the records."""
 
 
 @dataclass
