@@ -40,7 +40,7 @@ import numpy as np
 
 from agent.kinematics import RobotModel
 from agent.state_estimation.config import EstimatorConfig
-from agent.state_estimation.estimator import SensorBatch, StateEstimator
+from agent.state_estimation.estimator import StateEstimator
 from schemas.limits import FEET
 from schemas.messages import ProprioFrames
 from sim_fleet.control.params import NOMINAL_GRAVITY_MPS2, NOMINAL_MASS_KG, TrotParams
@@ -255,11 +255,9 @@ class SimScout:
             qpos, qvel = self.data.qpos, self.data.qvel
             return BaseEstimate(pos_m=qpos[0:3].copy(), quat_xyzw=qpos[[4, 5, 6, 3]],
                                 vel_mps=qvel[0:3].copy(), w_b_radps=qvel[3:6].copy())
-        e = self.estimator.step_sensors(SensorBatch(
-            t_s=np.array([sensors.t_s]), q=sensors.q_rad[None], qd=sensors.qd_radps[None],
-            imu_acc=sensors.imu_acc_mps2[None], imu_gyro=sensors.imu_gyro_radps[None],
-            contact=sensors.contact[None], gravity_mps2=self.gravity), validate=False)  # its own readings
-        return BaseEstimate(pos_m=e.base_p[0], quat_xyzw=e.base_q[0], vel_mps=e.base_v[0], w_b_radps=e.base_w[0])
+        e = self.estimator.step_tick(sensors.t_s, sensors.q_rad, sensors.qd_radps, sensors.imu_acc_mps2,
+                                     sensors.imu_gyro_radps, sensors.contact, self.gravity)  # the compiled tick
+        return BaseEstimate(pos_m=e.base_p, quat_xyzw=e.base_q, vel_mps=e.base_v, w_b_radps=e.base_w)
 
     # -- stepping -----------------------------------------------------------------------------------
     def step_batch(self, duration_s: float = 0.1) -> tuple[ProprioFrames, TruthBatch]:

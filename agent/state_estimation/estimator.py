@@ -22,6 +22,7 @@ import numpy.typing as npt
 from agent.kinematics import RobotModel
 from agent.state_estimation.attitude import AttitudeState, integrate_attitude, rotate, rotation_matrices
 from agent.state_estimation.config import EstimatorConfig
+from agent.state_estimation.fast_path import TickEstimate, TickPath, check_tick
 from agent.state_estimation.kalman import LegKalmanFilter
 from agent.state_estimation.legs import foot_kinematics, leg_measurements
 from schemas.messages import ProprioFrames
@@ -114,6 +115,8 @@ class StateEstimator:
         self._clock = _ContactClock(np.zeros(4, bool), np.full(4, -np.inf))
         self.t_s: float | None = None
         """Mission time of the newest frame estimated."""
+        self._fast: TickPath | None = None
+        """The per-tick fast path's packed state while it is in use (:meth:`step_tick`)."""
 
     def _check(self, frames: ProprioFrames) -> None:
         if frames.robot != self.robot.name:
@@ -156,8 +159,38 @@ class StateEstimator:
         is checked, at the boundary."""
         return self._step(sensors, checked=not validate)
 
+    def step_tick(
+        self, t_s: float, q: FloatArray, qd: FloatArray, imu_acc: FloatArray, imu_gyro: FloatArray,
+        contact: BoolArray, gravity_mps2: float,
+    ) -> TickEstimate:
+        """Estimate one frame of raw readings ((12,) joints, (3,) IMU, (4,) contact flags): the closed
+        loop's call, compiled (:mod:`agent.state_estimation.tick`), ~30 µs instead of ~400 µs for a
+        one-frame :meth:`step_sensors`, with the same results (the update's sums in another order: the
+        last bits of ``P`` and ``x``). Only the time and gravity are checked (the caller's own readings,
+        as ``step_sensors(validate=False)``); batches and ticks may alternate."""
+        problem = check_tick(t_s, self.t_s, gravity_mps2)
+        if problem is not None:
+            raise EstimationError(problem)
+        fast = self._fast
+        if fast is None:
+            if self._kf is None:
+                self._start_filters(None, None)
+            assert self._attitude is not None and self._kf is not None
+            fast = self._fast = TickPath(self.robot, self.config, self._attitude, self._clock, self._kf)
+        est = fast.step(float(t_s), q, qd, imu_acc, imu_gyro, np.asarray(contact, dtype=np.bool_), gravity_mps2)
+        self.t_s = float(t_s)
+        return est
+
+    def _leave_fast_path(self) -> None:
+        """Hand the fast path's state back to the batch path's objects (before a batch)."""
+        if self._fast is not None:
+            assert self._attitude is not None and self._kf is not None
+            self._fast.unpack(self._attitude, self._clock, self._kf)
+            self._fast = None
+
     def _step(self, sensors: SensorBatch, checked: bool) -> EstimateBatch:
         """``checked``: the arrays come from a validated ProprioFrames (shapes, finite values, order)."""
+        self._leave_fast_path()
         s = sensors
         if not s.gravity_mps2 > 0:
             raise EstimationError(f"gravity must be > 0 m/s², got {s.gravity_mps2}")
