@@ -23,7 +23,8 @@ from agent.kinematics import RobotModel
 from agent.state_estimation.attitude import AttitudeState, integrate_attitude, rotate, rotation_matrices
 from agent.state_estimation.config import EstimatorConfig
 from agent.state_estimation.fast_path import TickEstimate, TickPath, check_tick
-from agent.state_estimation.kalman import LegKalmanFilter
+from agent.state_estimation.kalman import N_STATE, LegKalmanFilter
+from agent.state_estimation.slots import O_BIAS, O_CHI2, O_COV, O_P, O_Q, O_REJECTED, O_TRUSTED, O_USED, O_V, O_W
 from agent.state_estimation.legs import foot_kinematics, leg_measurements
 from schemas.messages import ProprioFrames
 
@@ -106,8 +107,13 @@ class StateEstimator:
         config: EstimatorConfig | None = None,
         start_p: npt.ArrayLike | None = None,
         start_q: npt.ArrayLike | None = None,
+        compiled: bool = True,
     ) -> None:
         self.robot = robot
+        self.compiled = compiled
+        """Batches through the compiled filter (:mod:`agent.state_estimation.tick`, the per-tick fast
+        path's code, so both give the same bits); False: the numpy reference (:mod:`.kalman`,
+        :mod:`.attitude`, :mod:`.legs`), equal to the last bits of P and x."""
         self.config = config or EstimatorConfig()
         self._start = (start_p, start_q)
         self._attitude: AttitudeState | None = None
@@ -171,15 +177,18 @@ class StateEstimator:
         problem = check_tick(t_s, self.t_s, gravity_mps2)
         if problem is not None:
             raise EstimationError(problem)
-        fast = self._fast
-        if fast is None:
+        est = self._fast_path().step(float(t_s), q, qd, imu_acc, imu_gyro, np.asarray(contact, dtype=np.bool_), gravity_mps2)
+        self.t_s = float(t_s)
+        return est
+
+    def _fast_path(self) -> TickPath:
+        """The compiled path's packed state (made from the batch path's objects on first use)."""
+        if self._fast is None:
             if self._kf is None:
                 self._start_filters(None, None)
             assert self._attitude is not None and self._kf is not None
-            fast = self._fast = TickPath(self.robot, self.config, self._attitude, self._clock, self._kf)
-        est = fast.step(float(t_s), q, qd, imu_acc, imu_gyro, np.asarray(contact, dtype=np.bool_), gravity_mps2)
-        self.t_s = float(t_s)
-        return est
+            self._fast = TickPath(self.robot, self.config, self._attitude, self._clock, self._kf)
+        return self._fast
 
     def _leave_fast_path(self) -> None:
         """Hand the fast path's state back to the batch path's objects (before a batch)."""
@@ -190,7 +199,6 @@ class StateEstimator:
 
     def _step(self, sensors: SensorBatch, checked: bool) -> EstimateBatch:
         """``checked``: the arrays come from a validated ProprioFrames (shapes, finite values, order)."""
-        self._leave_fast_path()
         s = sensors
         if not s.gravity_mps2 > 0:
             raise EstimationError(f"gravity must be > 0 m/s², got {s.gravity_mps2}")
@@ -201,6 +209,9 @@ class StateEstimator:
             raise EstimationError(f"batch starts at t={t[0]} before the previous batch's end {self.t_s}")
         if not checked:
             _check_sensors(s, len(t))
+        if self.compiled:
+            return self._step_compiled(t, s)
+        self._leave_fast_path()
         if self._kf is None:
             self._start_filters(None, None)
         assert self._attitude is not None and self._kf is not None
@@ -228,6 +239,18 @@ class StateEstimator:
             t_s=t, base_p=trace.x[:, 0:3].copy(), base_q=quat, base_v=trace.x[:, 3:6].copy(), base_w=omega_b,
             gyro_bias=bias,
             trusted=trusted, used=trace.used, rejected=trace.rejected, chi2=trace.chi2, cov_diag=trace.p_diag,
+        )
+
+    def _step_compiled(self, t: FloatArray, s: SensorBatch) -> EstimateBatch:
+        """The batch through the compiled filter, frame by frame (the fast path's code)."""
+        out = self._fast_path().run(t, s.q, s.qd, s.imu_acc, s.imu_gyro, s.contact, s.gravity_mps2)
+        self.t_s = float(t[-1])
+        return EstimateBatch(
+            t_s=t, base_p=out[:, O_P:O_P + 3].copy(), base_q=out[:, O_Q:O_Q + 4].copy(),
+            base_v=out[:, O_V:O_V + 3].copy(), base_w=out[:, O_W:O_W + 3].copy(),
+            gyro_bias=out[:, O_BIAS:O_BIAS + 3].copy(), trusted=out[:, O_TRUSTED:O_TRUSTED + 4] != 0.0,
+            used=out[:, O_USED:O_USED + 4] != 0.0, rejected=out[:, O_REJECTED:O_REJECTED + 4] != 0.0,
+            chi2=out[:, O_CHI2:O_CHI2 + 4].copy(), cov_diag=out[:, O_COV:O_COV + N_STATE].copy(),
         )
 
     def reestimate(self, frames: ProprioFrames) -> ProprioFrames:

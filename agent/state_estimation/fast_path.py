@@ -18,9 +18,11 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from agent.kinematics import RobotModel
+from agent.state_estimation import slots as k
 from agent.state_estimation.attitude import AttitudeState
 from agent.state_estimation.config import EstimatorConfig
 from agent.state_estimation.kalman import LegKalmanFilter
+from agent.state_estimation.legs import foot_kinematics
 
 if TYPE_CHECKING:
     from agent.state_estimation.estimator import _ContactClock
@@ -92,8 +94,6 @@ class TickEstimate:
 
 def _config_array(config: EstimatorConfig, foot_radius_m: FloatArray) -> FloatArray:
     """The kernel's configuration slots (``tick.C_*``)."""
-    from agent.state_estimation import tick as k
-
     c = config
     cf = np.zeros(k.N_CONFIG)
     cf[k.C_TILT_GAIN], cf[k.C_TILT_GATE], cf[k.C_BIAS_TAU] = c.tilt_gain_per_s, c.tilt_gate_frac, c.bias_time_constant_s
@@ -111,10 +111,11 @@ class TickPath:
 
     def __init__(self, robot: RobotModel, config: EstimatorConfig, attitude: AttitudeState,
                  clock: _ContactClock, kf: LegKalmanFilter) -> None:
-        from agent.state_estimation import tick as k
+        from agent.state_estimation import tick  # numba: imported by the first compiled frame
 
         self._k = k
-        self.kernel = k.tick
+        self.kernel = tick.tick
+        self.batch_kernel = tick.ticks
         self.kf = kf
         self.robot = robot
         self.cf = _config_array(config, robot.foot_radius_m)
@@ -194,6 +195,20 @@ class TickPath:
         self.kernel(self.st, kf.x, kf.P, kf.footholds, kf.q_density, self.cf, t_s, imu_gyro, imu_acc, qd,
                     contact, gravity_mps2, foot, out)
         return TickEstimate(out)
+
+    def run(self, t_s: FloatArray, q: FloatArray, qd: FloatArray, imu_acc: FloatArray, imu_gyro: FloatArray,
+            contact: BoolArray, gravity_mps2: float) -> FloatArray:
+        """N frames: the feet's kinematics of the batch (:func:`foot_kinematics`, the same pinocchio
+        calls as :meth:`step`'s), then the compiled filter frame by frame; the (N, N_OUT) outputs."""
+        kin = foot_kinematics(self.robot, q, qd)
+        foot = np.stack([kin.foot_p_base_m, kin.foot_v_base_mps, kin.foot_w_base_rps], axis=1)
+        out = np.empty((len(t_s), self._k.N_OUT))
+        kf = self.kf
+        self.batch_kernel(self.st, kf.x, kf.P, kf.footholds, kf.q_density, self.cf, np.ascontiguousarray(t_s, np.float64),
+                      np.ascontiguousarray(imu_gyro, np.float64), np.ascontiguousarray(imu_acc, np.float64),
+                      np.ascontiguousarray(qd, np.float64), np.ascontiguousarray(contact, np.bool_), gravity_mps2,
+                      foot, out)
+        return out
 
 
 def check_tick(t_s: float, t_prev_s: float | None, gravity_mps2: float) -> str | None:

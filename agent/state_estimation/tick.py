@@ -15,7 +15,8 @@ Cholesky solve and the products ``y·K``, ``P·Hᵀ·K`` are summed here in a fi
 LAPACK's and BLAS's, so the covariance and the state differ from the batch path's in the last bits
 (tests: below 1e-9 m after thousands of ticks, the same feet used and rejected).
 
-The filter's memory between ticks is the float array ``st`` (the ``S_*`` slots below) plus the
+The filter's memory between ticks is the float array ``st`` (the ``S_*`` slots of
+:mod:`~agent.state_estimation.slots`) plus the
 Kalman filter's own ``x``, ``P`` and ``footholds`` arrays, updated in place, so the estimator can hand
 its state back to the batch path at any frame (:meth:`StateEstimator._leave_fast_path`).
 
@@ -33,39 +34,14 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-# ---- slots of the state array ``st`` -------------------------------------------------------------
-S_Q = 0  # attitude quaternion (x, y, z, w), 4 slots, not sign-normalised
-S_BIAS = 4  # gyro bias, 3
-S_GPREV = 7  # previous raw gyro sample, 3
-S_HAS_GPREV = 10
-S_T_ATT = 11  # previous sample's time (attitude)
-S_HAS_T_ATT = 12
-S_FAVG = 13  # running average of the mission-frame specific force, 3
-S_HAS_FAVG = 16
-S_CPREV = 17  # previous contact flags, 4 (0/1)
-S_TD = 21  # touchdown times, 4 (-inf before any)
-S_ANCH = 25  # anchored feet, a 4-bit code
-S_HOLD = 26  # hold_until_s, 4
-S_T_KF = 30  # previous tick's time (Kalman filter)
-S_HAS_T_KF = 31
-S_T_SUP = 32  # last supported time
-S_HAS_T_SUP = 33
-S_NORMAL = 34  # ground normal, 3
-S_TICKS = 37  # updates done (the symmetrisation's counter)
-N_SLOTS = 38
+from agent.state_estimation.slots import (
+    C_BIAS_TAU, C_BLANK, C_GATE, C_MAX_GAP, C_RADIUS, C_ROLLING, C_RP, C_RV, C_SLOPE, C_STILL_QD, C_TILT_AVG,
+    C_TILT_GAIN, C_TILT_GATE, N_CONFIG, N_OUT, N_SLOTS, O_BIAS, O_CHI2, O_COV, O_P, O_Q, O_REJECTED, O_TRUSTED,
+    O_USED, O_V, O_W, S_ANCH, S_BIAS, S_CPREV, S_FAVG, S_GPREV, S_HAS_FAVG, S_HAS_GPREV, S_HAS_T_ATT, S_HAS_T_KF,
+    S_HAS_T_SUP, S_HOLD, S_NORMAL, S_Q, S_T_ATT, S_T_KF, S_T_SUP, S_TD, S_TICKS,
+)
 
-# ---- slots of the configuration array ``cf`` -------------------------------------------------------
-C_TILT_GAIN, C_TILT_GATE, C_BIAS_TAU, C_TILT_AVG, C_STILL_QD, C_BLANK, C_GATE, C_MAX_GAP, C_RV, C_RP = range(10)
-C_ROLLING = 10  # 1: rolling feet, 0: point feet
-C_SLOPE = 11  # 1: the ground normal from the footholds
-C_RADIUS = 12  # the four foot radii
-N_CONFIG = 16
-
-# ---- slots of the output array ``out`` -------------------------------------------------------------
-O_P, O_Q, O_V, O_W, O_BIAS, O_COV, O_CHI2, O_TRUSTED, O_USED, O_REJECTED = 0, 3, 7, 10, 13, 16, 34, 38, 42, 46
-N_OUT = 50
-
-__all__ = ["N_CONFIG", "N_OUT", "N_SLOTS", "tick", "warm"]
+__all__ = ["N_CONFIG", "N_OUT", "N_SLOTS", "tick", "ticks", "warm"]
 
 
 @njit(cache=True)
@@ -446,6 +422,15 @@ def tick(st: Any, x: Any, P: Any, footholds: Any, q_density: Any, cf: Any, t: fl
         out[O_COV + i] = P[i, i]
 
 
+@njit(cache=True)
+def ticks(st: Any, x: Any, P: Any, footholds: Any, q_density: Any, cf: Any, t: Any, gyro: Any, f_imu: Any,
+          qd: Any, contact: Any, gravity: float, foot: Any, out: Any) -> None:  # pragma: no cover (compiled)
+    """:func:`tick` over the N rows of a batch ((N,) times, (N, 3, 4, 3) kinematics, (N, N_OUT) out):
+    the same code per frame, so a batch gives the bits of its frames stepped one by one."""
+    for k in range(t.shape[0]):
+        tick(st, x, P, footholds, q_density, cf, t[k], gyro[k], f_imu[k], qd[k], contact[k], gravity, foot[k], out[k])
+
+
 def warm() -> float:
     """Compile (or load from the cache) :func:`tick` at the dtypes the estimator passes; returns the
     seconds it took."""
@@ -460,4 +445,7 @@ def warm() -> float:
     x, P = np.zeros(18), np.eye(18)
     tick(st, x, P, np.full((4, 3), np.nan), np.full(18, 1e-6), cf, 0.0, np.zeros(3), np.array([0.0, 0.0, 1.6]),
          np.zeros(12), np.ones(4, np.bool_), 1.62, np.zeros((3, 4, 3)), np.empty(N_OUT))
+    ticks(st, x, P, np.full((4, 3), np.nan), np.full(18, 1e-6), cf, np.ones(1), np.zeros((1, 3)),
+          np.array([[0.0, 0.0, 1.6]]), np.zeros((1, 12)), np.ones((1, 4), np.bool_), 1.62, np.zeros((1, 3, 4, 3)),
+          np.empty((1, N_OUT)))
     return time.perf_counter() - t0
