@@ -24,8 +24,8 @@ from agent.state_estimation.attitude import AttitudeState, integrate_attitude, r
 from agent.state_estimation.config import EstimatorConfig
 from agent.state_estimation.fast_path import TickEstimate, TickPath, check_tick
 from agent.state_estimation.kalman import N_STATE, LegKalmanFilter
-from agent.state_estimation.slots import O_BIAS, O_CHI2, O_COV, O_P, O_Q, O_REJECTED, O_TRUSTED, O_USED, O_V, O_W
 from agent.state_estimation.legs import foot_kinematics, leg_measurements
+from agent.state_estimation.slots import O_BIAS, O_CHI2, O_COV, O_P, O_Q, O_REJECTED, O_TRUSTED, O_USED, O_V, O_W
 from schemas.messages import ProprioFrames
 
 FloatArray = npt.NDArray[np.float64]
@@ -177,7 +177,8 @@ class StateEstimator:
         problem = check_tick(t_s, self.t_s, gravity_mps2)
         if problem is not None:
             raise EstimationError(problem)
-        est = self._fast_path().step(float(t_s), q, qd, imu_acc, imu_gyro, np.asarray(contact, dtype=np.bool_), gravity_mps2)
+        contact = np.asarray(contact, dtype=np.bool_)
+        est = self._fast_path().step(float(t_s), q, qd, imu_acc, imu_gyro, contact, gravity_mps2)
         self.t_s = float(t_s)
         return est
 

@@ -204,10 +204,11 @@ class TickPath:
         foot = np.stack([kin.foot_p_base_m, kin.foot_v_base_mps, kin.foot_w_base_rps], axis=1)
         out = np.empty((len(t_s), self._k.N_OUT))
         kf = self.kf
-        self.batch_kernel(self.st, kf.x, kf.P, kf.footholds, kf.q_density, self.cf, np.ascontiguousarray(t_s, np.float64),
-                      np.ascontiguousarray(imu_gyro, np.float64), np.ascontiguousarray(imu_acc, np.float64),
-                      np.ascontiguousarray(qd, np.float64), np.ascontiguousarray(contact, np.bool_), gravity_mps2,
-                      foot, out)
+        f64 = np.float64
+        self.batch_kernel(self.st, kf.x, kf.P, kf.footholds, kf.q_density, self.cf, np.ascontiguousarray(t_s, f64),
+                          np.ascontiguousarray(imu_gyro, f64), np.ascontiguousarray(imu_acc, f64),
+                          np.ascontiguousarray(qd, f64), np.ascontiguousarray(contact, np.bool_), gravity_mps2,
+                          foot, out)
         return out
 
 

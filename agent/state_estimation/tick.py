@@ -35,10 +35,50 @@ import numpy as np
 from numba import njit
 
 from agent.state_estimation.slots import (
-    C_BIAS_TAU, C_BLANK, C_GATE, C_MAX_GAP, C_RADIUS, C_ROLLING, C_RP, C_RV, C_SLOPE, C_STILL_QD, C_TILT_AVG,
-    C_TILT_GAIN, C_TILT_GATE, N_CONFIG, N_OUT, N_SLOTS, O_BIAS, O_CHI2, O_COV, O_P, O_Q, O_REJECTED, O_TRUSTED,
-    O_USED, O_V, O_W, S_ANCH, S_BIAS, S_CPREV, S_FAVG, S_GPREV, S_HAS_FAVG, S_HAS_GPREV, S_HAS_T_ATT, S_HAS_T_KF,
-    S_HAS_T_SUP, S_HOLD, S_NORMAL, S_Q, S_T_ATT, S_T_KF, S_T_SUP, S_TD, S_TICKS,
+    C_BIAS_TAU,
+    C_BLANK,
+    C_GATE,
+    C_MAX_GAP,
+    C_RADIUS,
+    C_ROLLING,
+    C_RP,
+    C_RV,
+    C_SLOPE,
+    C_STILL_QD,
+    C_TILT_AVG,
+    C_TILT_GAIN,
+    C_TILT_GATE,
+    N_CONFIG,
+    N_OUT,
+    N_SLOTS,
+    O_BIAS,
+    O_CHI2,
+    O_COV,
+    O_P,
+    O_Q,
+    O_REJECTED,
+    O_TRUSTED,
+    O_USED,
+    O_V,
+    O_W,
+    S_ANCH,
+    S_BIAS,
+    S_CPREV,
+    S_FAVG,
+    S_GPREV,
+    S_HAS_FAVG,
+    S_HAS_GPREV,
+    S_HAS_T_ATT,
+    S_HAS_T_KF,
+    S_HAS_T_SUP,
+    S_HOLD,
+    S_NORMAL,
+    S_Q,
+    S_T_ATT,
+    S_T_KF,
+    S_T_SUP,
+    S_TD,
+    S_TICKS,
 )
 
 __all__ = ["N_CONFIG", "N_OUT", "N_SLOTS", "tick", "ticks", "warm"]
@@ -220,10 +260,13 @@ def tick(st: Any, x: Any, P: Any, footholds: Any, q_density: Any, cf: Any, t: fl
         wy = 0.5 * (st[S_GPREV + 1] + g1) - by
         wz = 0.5 * (st[S_GPREV + 2] + g2) - bz
         if tau_avg > 0.0:
-            x_, y_, z_, w_ = qx, qy, qz, qw
-            h0 = (1.0 - 2.0 * (y_ * y_ + z_ * z_)) * f0 + 2.0 * (x_ * y_ - w_ * z_) * f1 + 2.0 * (x_ * z_ + w_ * y_) * f2
-            h1 = 2.0 * (x_ * y_ + w_ * z_) * f0 + (1.0 - 2.0 * (x_ * x_ + z_ * z_)) * f1 + 2.0 * (y_ * z_ - w_ * x_) * f2
-            h2 = 2.0 * (x_ * z_ - w_ * y_) * f0 + 2.0 * (y_ * z_ + w_ * x_) * f1 + (1.0 - 2.0 * (x_ * x_ + y_ * y_)) * f2
+            x_, y_, z_, w_ = qx, qy, qz, qw  # f in the mission frame with the current attitude
+            h0 = ((1.0 - 2.0 * (y_ * y_ + z_ * z_)) * f0 + 2.0 * (x_ * y_ - w_ * z_) * f1
+                  + 2.0 * (x_ * z_ + w_ * y_) * f2)
+            h1 = (2.0 * (x_ * y_ + w_ * z_) * f0 + (1.0 - 2.0 * (x_ * x_ + z_ * z_)) * f1
+                  + 2.0 * (y_ * z_ - w_ * x_) * f2)
+            h2 = (2.0 * (x_ * z_ - w_ * y_) * f0 + 2.0 * (y_ * z_ + w_ * x_) * f1
+                  + (1.0 - 2.0 * (x_ * x_ + y_ * y_)) * f2)
             if st[S_HAS_FAVG] == 0.0:
                 fa0, fa1, fa2 = h0, h1, h2
             else:
@@ -309,13 +352,13 @@ def tick(st: Any, x: Any, P: Any, footholds: Any, q_density: Any, cf: Any, t: fl
     code = 0
     blank = cf[C_BLANK]
     for f in range(4):
-        c = bool(contact[f])
+        on = bool(contact[f])
         td = st[S_TD + f]
-        if c and st[S_CPREV + f] == 0.0:
+        if on and st[S_CPREV + f] == 0.0:
             td = max(td, t)
         st[S_TD + f] = td
-        st[S_CPREV + f] = 1.0 if c else 0.0
-        trusted = c and t - td >= blank - 1e-9
+        st[S_CPREV + f] = 1.0 if on else 0.0
+        trusted = on and t - td >= blank - 1e-9
         out[O_TRUSTED + f] = 1.0 if trusted else 0.0
         if trusted:
             code |= 1 << f

@@ -3,6 +3,7 @@ against the batch path and against the numpy reference filter (``compiled=False`
 
 from __future__ import annotations
 
+import itertools
 import subprocess
 import sys
 from collections.abc import Sequence
@@ -122,7 +123,7 @@ def test_ticks_and_batches_may_alternate(
     bounds = [0, *sorted(cuts), len(t)]
     est = StateEstimator(robot, start_p=slipping[0].base_p[0], start_q=slipping[0].base_q[0], compiled=not reference)
     p, v, q = [], [], []
-    for j, (a, b) in enumerate(zip(bounds[:-1], bounds[1:], strict=True)):
+    for j, (a, b) in enumerate(itertools.pairwise(bounds)):
         if j % 2 == 0:
             for i in range(a, b):
                 e = est.step_tick(float(t[i]), arrays["q"][i], arrays["qd"][i], arrays["imu_acc"][i],
