@@ -3,10 +3,12 @@
 Prints one JSON object. The trace is a synthetic laikago trot whose stance feet roll (2-4 feet in
 stance, 0.2 m/s, 500 Hz frames in 0.1 s batches) with the `nominal` IMU noise of docs/design.md, so the
 attitude filter, the gate and the Kalman update do real work on every tick. The estimator is run
-``--repeats`` times over the trace (fresh estimator each time) and the best run is reported; the leg
-kinematics alone (``foot_kinematics``, which the estimator calls once per batch) is timed on the same
-frames, so the filter's own cost is visible. Accuracy is reported for the rolling-foot filter, the
-point-foot filter and the plain leg odometry.
+``--repeats`` times over the trace (fresh estimator each time) and the best run is reported, three
+ways: the batches through the compiled filter (the default), the same frames one at a time through
+``step_tick`` (a scout's closed loop: ``tick_fps``, and its CPU µs per frame), and the batches through
+the numpy reference filter (``compiled=False``). The leg kinematics alone (``foot_kinematics``, which
+the estimator calls once per batch) is timed on the same frames, so the filter's own cost is visible.
+Accuracy is reported for the rolling-foot filter, the point-foot filter and the plain leg odometry.
 
     python bench/estimator.py [--robot laikago] [--seconds 20] [--repeats 3]
 """
@@ -27,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchkit import pin_one_core
 
 from agent.kinematics import RobotModel
-from agent.state_estimation import EstimatorConfig, StateEstimator, leg_odometry
+from agent.state_estimation import EstimatorConfig, StateEstimator, leg_odometry, tick
 from agent.state_estimation.legs import foot_kinematics
 from agent.synthetic import ImuNoise, TrotSpec, rolling_trot_trace, with_imu_noise
 
@@ -60,6 +62,7 @@ def main() -> None:
     p_true = np.concatenate([f.base_p for f in trace.frames])
     v_true = np.concatenate([f.base_v for f in trace.frames])
 
+    warm_s = tick.warm()  # numba's cache (or the compile), not part of the rate
     best = float("inf")
     p = v = np.empty(0)
     rejected = 0
@@ -71,6 +74,27 @@ def main() -> None:
         p = np.concatenate([o.base_p for o in outs])
         v = np.concatenate([o.base_v for o in outs])
         rejected = int(sum(int(o.rejected.sum()) for o in outs))
+
+    rows = [(float(f.t[i]), f.q[i], f.qd[i], f.imu_acc[i], f.imu_gyro[i], f.contact[i].astype(bool), float(f.gravity))
+            for f in frames for i in range(f.n)]
+    tick_best = tick_cpu = float("inf")
+    p_tick = np.empty(0)
+    for _ in range(args.repeats):
+        est = StateEstimator(robot, start_p=frames[0].base_p[0], start_q=frames[0].base_q[0])
+        t0, c0 = time.perf_counter(), time.process_time()
+        tick_outs = [est.step_tick(*row) for row in rows]
+        tick_best = min(tick_best, time.perf_counter() - t0)
+        tick_cpu = min(tick_cpu, time.process_time() - c0)
+        p_tick = np.array([o.base_p for o in tick_outs])
+
+    ref_best = float("inf")
+    p_ref = np.empty(0)
+    for _ in range(args.repeats):
+        est = StateEstimator(robot, compiled=False)
+        t0 = time.perf_counter()
+        ref_outs = [est.step(f) for f in frames]
+        ref_best = min(ref_best, time.perf_counter() - t0)
+        p_ref = np.concatenate([o.base_p for o in ref_outs])
 
     kin_best = float("inf")
     for _ in range(args.repeats):
@@ -91,8 +115,14 @@ def main() -> None:
         "estimator_fps": round(fps),
         "kinematics_only_fps": round(n / kin_best),
         "filter_only_fps": round(n / max(best - kin_best, 1e-9)),
+        "tick_fps": round(n / tick_best),
+        "tick_cpu_us_per_frame": round(1e6 * tick_cpu / n, 1),
+        "numpy_reference_fps": round(n / ref_best),
+        "tick_equals_batch": bool(np.array_equal(p_tick, p)),
+        "max_abs_diff_to_numpy_reference_m": float(np.abs(p - p_ref).max()),
+        "warm_s": round(warm_s, 3),
         "target_fps": TARGET_FPS,
-        "meets_target": fps >= TARGET_FPS,
+        "meets_target": fps >= TARGET_FPS and n / tick_best >= TARGET_FPS,
         "one_core": one_core,
         "rejected_foot_ticks": rejected,
         "accuracy": {
