@@ -11,8 +11,9 @@ sensors, then integration), the acceleration-stage values and the ground truth o
 with control_hz below 1/timestep the remaining physics steps of the tick hold the torques.
 ``sensors`` names the sensor preset (``sim_fleet.sensors``: ``ideal`` reads the truth, ``nominal`` and
 ``noisy`` add noise, biases, quantisation and contact hysteresis); ``state_estimate`` picks the base
-state: ``"ekf"``, the onboard estimator (``agent.state_estimation``) fed by the readings alone and
-started at the scout's known start pose, or ``"truth"``, the simulator's (the oracle, for comparison).
+state: ``"ekf"``, the onboard estimator (``agent.state_estimation``, its compiled per-tick path
+``StateEstimator.step_tick``, loaded when the scout is made) fed by the readings alone and started at
+the scout's known start pose, or ``"truth"``, the simulator's (the oracle, for comparison).
 
 Frames (docs/design.md "ProprioFrames"): joints in pinocchio's order; ``q``, ``qd``, ``contact``,
 ``imu_acc``, ``imu_gyro`` exactly the sensor readings of the tick (so an estimator re-run on the frames
@@ -175,6 +176,7 @@ class SimScout:
         """The onboard estimator, started at the pose the scout is placed at (a robot knows its start
         pose in the mission frame; everything after comes from its sensors)."""
         qpos = self.data.qpos
+        StateEstimator.prepare()  # the compiled filter loaded before the first tick, not during the run
         return StateEstimator(RobotModel.load(self.robot), config, start_p=qpos[0:3].copy(),
                               start_q=qpos[[4, 5, 6, 3]])
 

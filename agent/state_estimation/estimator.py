@@ -182,6 +182,14 @@ class StateEstimator:
         self.t_s = float(t_s)
         return est
 
+    @staticmethod
+    def prepare() -> float:
+        """Load the compiled filter now (numba's import and its cache, about a second; a compile on the
+        first use after an install), so that a closed loop's first tick does not pay for it; seconds."""
+        from agent.state_estimation import tick
+
+        return tick.warm()
+
     def _fast_path(self) -> TickPath:
         """The compiled path's packed state (made from the batch path's objects on first use)."""
         if self._fast is None:
