@@ -2,8 +2,9 @@
 
 Why the MIT Cheetah 3 split (an attitude filter, then a linear KF of p, v and the four contact points)
 rather than Bloesch et al.'s EKF: with the attitude given, the translation filter is linear with a
-constant structure and a covariance that depends only on which feet are used, so per-tick Python stays
-cheap (≥ 10⁴ frames/s) and exactly reproducible; the EKF's extra coupling (attitude and biases in the
+constant structure and a covariance that depends only on which feet are used, so a frame is a few
+thousand flops (compiled, :mod:`~agent.state_estimation.tick`: ~30 µs with the kinematics) and exactly
+reproducible; the EKF's extra coupling (attitude and biases in the
 state) buys little here, since yaw is unobservable either way and roll/pitch come from gravity.
 
 A robot knows its start pose in the mission frame: the first frame's ``base_p`` and ``base_q`` (or the

@@ -21,6 +21,9 @@ State (18, mission frame): base position p, base velocity v, and the four contac
 Since Q and the measurement noises are isotropic, P does not depend on the attitude or on the state:
 only on dt and on which feet are used. Everything is plain numpy on (18,)/(18, 18) arrays, the same
 operations in the same order whatever the batch size.
+
+This is the reference (``StateEstimator(compiled=False)``): the estimator runs the same filter compiled,
+:mod:`agent.state_estimation.tick`, which agrees with it to the last bits of ``x`` and ``P``.
 """
 
 from __future__ import annotations
