@@ -5,8 +5,9 @@ stance, 0.2 m/s, 500 Hz frames in 0.1 s batches) with the `nominal` IMU noise of
 attitude filter, the gate and the Kalman update do real work on every tick. The estimator is run
 ``--repeats`` times over the trace (fresh estimator each time) and the best run is reported, three
 ways: the batches through the compiled filter (the default), the same frames one at a time through
-``step_tick`` (a scout's closed loop: ``tick_fps``, and its CPU µs per frame), and the batches through
-the numpy reference filter (``compiled=False``). The leg kinematics alone (``foot_kinematics``, which
+``step_tick`` (a scout's closed loop: ``tick_fps``), and the batches through the numpy reference
+filter (``compiled=False``); each also as CPU µs per frame (``time.process_time``: less sensitive to
+other processes than the wall-clock rates). The leg kinematics alone (``foot_kinematics``, which
 the estimator calls once per batch) is timed on the same frames, so the filter's own cost is visible.
 Accuracy is reported for the rolling-foot filter, the point-foot filter and the plain leg odometry.
 
@@ -63,14 +64,15 @@ def main() -> None:
     v_true = np.concatenate([f.base_v for f in trace.frames])
 
     warm_s = tick.warm()  # numba's cache (or the compile), not part of the rate
-    best = float("inf")
+    best = batch_cpu = float("inf")
     p = v = np.empty(0)
     rejected = 0
     for _ in range(args.repeats):
         est = StateEstimator(robot)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         outs = [est.step(f) for f in frames]
         best = min(best, time.perf_counter() - t0)
+        batch_cpu = min(batch_cpu, time.process_time() - c0)
         p = np.concatenate([o.base_p for o in outs])
         v = np.concatenate([o.base_v for o in outs])
         rejected = int(sum(int(o.rejected.sum()) for o in outs))
@@ -87,13 +89,14 @@ def main() -> None:
         tick_cpu = min(tick_cpu, time.process_time() - c0)
         p_tick = np.array([o.base_p for o in tick_outs])
 
-    ref_best = float("inf")
+    ref_best = ref_cpu = float("inf")
     p_ref = np.empty(0)
     for _ in range(args.repeats):
         est = StateEstimator(robot, compiled=False)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         ref_outs = [est.step(f) for f in frames]
         ref_best = min(ref_best, time.perf_counter() - t0)
+        ref_cpu = min(ref_cpu, time.process_time() - c0)
         p_ref = np.concatenate([o.base_p for o in ref_outs])
 
     kin_best = float("inf")
@@ -115,9 +118,11 @@ def main() -> None:
         "estimator_fps": round(fps),
         "kinematics_only_fps": round(n / kin_best),
         "filter_only_fps": round(n / max(best - kin_best, 1e-9)),
+        "cpu_us_per_frame": round(1e6 * batch_cpu / n, 1),
         "tick_fps": round(n / tick_best),
         "tick_cpu_us_per_frame": round(1e6 * tick_cpu / n, 1),
         "numpy_reference_fps": round(n / ref_best),
+        "numpy_reference_cpu_us_per_frame": round(1e6 * ref_cpu / n, 1),
         "tick_equals_batch": bool(np.array_equal(p_tick, p)),
         "max_abs_diff_to_numpy_reference_m": float(np.abs(p - p_ref).max()),
         "warm_s": round(warm_s, 3),
