@@ -185,8 +185,9 @@ class StateEstimator:
 
     @staticmethod
     def prepare() -> float:
-        """Load the compiled filter now (numba's import and its cache, about a second; a compile on the
-        first use after an install), so that a closed loop's first tick does not pay for it; seconds."""
+        """Load the compiled filter now (numba's import and its cache, about 1.3 s; 11 s to compile on
+        the first use after an install), so that a closed loop's first tick does not pay for it;
+        returns the seconds the load took (after the import)."""
         from agent.state_estimation import tick
 
         return tick.warm()

@@ -1,28 +1,31 @@
 """The estimator's per-tick fast path: one frame of the whole filter in one compiled call (numba).
 
-Why: a scout's controller needs its estimate every control tick, one frame at a time. Through the batch
-path (:meth:`StateEstimator.step_sensors` with N = 1) a frame cost ~400 µs, nearly all of it numpy's
-and Python's per-call overhead on (1, ...) arrays (the filter's arithmetic is a few thousand flops):
-as much as the controller and the physics step together. :func:`tick` runs the attitude filter, the
+Why: a scout's controller needs its estimate every control tick, one frame at a time. Through the numpy
+path (:meth:`StateEstimator.step_sensors` with N = 1) a frame cost ~400 µs of CPU, nearly all of it
+numpy's and Python's per-call overhead on (1, ...) arrays (the filter's arithmetic is a few thousand
+flops): as much as the controller and the physics step together. :func:`tick` runs the attitude filter, the
 touchdown clock, the leg measurements, the predict, the χ² gate, the update and the re-anchoring of
 one frame on preallocated arrays; only the legs' kinematics (pinocchio) stays in Python.
 
-It is the batch path's maths, operation for operation (:mod:`~agent.state_estimation.attitude`,
+It is the numpy reference's maths, operation for operation (:mod:`~agent.state_estimation.attitude`,
 :mod:`~agent.state_estimation.legs`, :mod:`~agent.state_estimation.kalman`): the attitude, the leg
 measurements and the gate are the same floating-point expressions in the same order, so they agree bit
 for bit; the update's products with H are exact selections and differences either way, but the
 Cholesky solve and the products ``y·K``, ``P·Hᵀ·K`` are summed here in a fixed loop order, not in
-LAPACK's and BLAS's, so the covariance and the state differ from the batch path's in the last bits
-(tests: below 1e-9 m after thousands of ticks, the same feet used and rejected).
+LAPACK's and BLAS's, so the covariance and the state differ from the numpy path's in the last bits
+(1e-16 m after 1,250 frames of a sliding, sloped trot; tested to 1e-12, the same feet used and
+rejected). Batches run :func:`ticks`, this same code over their rows: ticks and batches agree bit for
+bit.
 
 The filter's memory between ticks is the float array ``st`` (the ``S_*`` slots of
-:mod:`~agent.state_estimation.slots`) plus the
-Kalman filter's own ``x``, ``P`` and ``footholds`` arrays, updated in place, so the estimator can hand
-its state back to the batch path at any frame (:meth:`StateEstimator._leave_fast_path`).
+:mod:`~agent.state_estimation.slots`) plus the Kalman filter's own ``x``, ``P`` and ``footholds``
+arrays, updated in place, so the estimator can hand its state back to the numpy path at any frame
+(:meth:`StateEstimator._leave_fast_path`).
 
 Compiled at first use and cached next to this module (``cache=True``: ``__pycache__``, nothing
-downloaded); :func:`warm` compiles or loads it before a run. Importing this module imports numba (about
-a second): :mod:`agent.state_estimation.estimator` imports it only when the fast path is first used.
+downloaded); :func:`warm` compiles (11 s) or loads (0.3 s) it before a run. Importing this module
+imports numba (about a second): :mod:`agent.state_estimation.estimator` imports it only at the first
+compiled frame (or :meth:`StateEstimator.prepare`).
 """
 
 from __future__ import annotations

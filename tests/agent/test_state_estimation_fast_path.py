@@ -39,6 +39,12 @@ def slipping(robot: RobotModel) -> list[ProprioFrames]:
     return with_imu_noise(trace.frames, ImuNoise(), seed=3)
 
 
+@pytest.fixture(scope="module")
+def stepped(robot: RobotModel, slipping: list[ProprioFrames]) -> EstimateBatch:
+    """``slipping`` frame by frame through ``step_tick`` (default configuration)."""
+    return ticks(robot, slipping)
+
+
 def batches(robot: RobotModel, frames: Sequence[ProprioFrames], **kwargs: object) -> EstimateBatch:
     est = StateEstimator(robot, **kwargs)  # type: ignore[arg-type]
     outs = [est.step(f) for f in frames]
@@ -113,7 +119,7 @@ def test_the_slope_tilts_the_ground_normal_in_both_paths(robot: RobotModel, slip
 @given(cuts=st.lists(st.integers(min_value=1, max_value=1249), min_size=1, max_size=6, unique=True),
        reference=st.booleans())
 def test_ticks_and_batches_may_alternate(
-    robot: RobotModel, slipping: list[ProprioFrames], cuts: list[int], reference: bool
+    robot: RobotModel, slipping: list[ProprioFrames], stepped: EstimateBatch, cuts: list[int], reference: bool
 ) -> None:
     """Spans of ticks and of batches, in any order: the compiled batches give the ticks' bits; numpy
     batches (the state handed back and forth) agree to rounding."""
@@ -137,7 +143,7 @@ def test_ticks_and_batches_may_alternate(
             p.extend(out.base_p)
             v.extend(out.base_v)
             q.extend(out.base_q)
-    want = ticks(robot, slipping)
+    want = stepped
     np.testing.assert_array_equal(np.array(q), want.base_q)
     if reference:
         np.testing.assert_allclose(np.array(p), want.base_p, rtol=0, atol=1e-12)
