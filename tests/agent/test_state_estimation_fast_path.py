@@ -103,6 +103,27 @@ def test_the_compiled_filter_equals_the_numpy_reference(
     assert_same_bits(ticks(robot, slipping, config), batches(robot, slipping, config=config))
 
 
+def test_a_whole_body_slide_opens_the_gate_the_same_way(robot: RobotModel) -> None:
+    """Every stance foot slides at 15 cm/s through its first stance after 1 s: the feet are rejected
+    until the gate opens after ``max_unsupported_s`` (the prior is then the outlier); both paths take
+    the same decisions."""
+    clean = rolling_trot_trace(robot, SPEC)
+    slide = []
+    for i, foot in enumerate(("FL", "FR", "RL", "RR")):  # each foot's first stance from 1 s on, whole
+        on = clean.contact[:, i]
+        starts = np.flatnonzero(on[1:] & ~on[:-1]) + 1
+        a = int(starts[clean.t_s[starts] >= 1.0][0])
+        b = a + int(np.argmin(on[a:]))
+        t0, t1 = float(clean.t_s[a]) + 0.01, float(clean.t_s[b - 1]) - 0.01
+        slide.append(InjectedSlip(foot, t_start_s=t0, duration_s=t1 - t0, displacement_w_m=(0.15 * (t1 - t0), 0, 0)))
+    frames = with_imu_noise(rolling_trot_trace(robot, replace(SPEC, slips=tuple(slide))).frames, ImuNoise(), seed=5)
+    ref = batches(robot, frames, compiled=False)
+    t = ref.t_s
+    opened = ref.used & (np.nan_to_num(ref.chi2) >= EstimatorConfig().gate_chi2)  # fused beyond the gate
+    assert opened.any() and ref.rejected[(t >= 1.0) & (t <= 2.0)].any(axis=1).mean() > 0.2
+    assert_close_to_reference(batches(robot, frames), ref)
+
+
 def test_the_slope_tilts_the_ground_normal_in_both_paths(robot: RobotModel, slipping: list[ProprioFrames]) -> None:
     """The foothold plane is fitted (a 10 % slope: the normal's x is about -0.1) the same way."""
     fast, ref = StateEstimator(robot), StateEstimator(robot, compiled=False)
