@@ -11,8 +11,9 @@ sensors, then integration), the acceleration-stage values and the ground truth o
 with control_hz below 1/timestep the remaining physics steps of the tick hold the torques.
 ``sensors`` names the sensor preset (``sim_fleet.sensors``: ``ideal`` reads the truth, ``nominal`` and
 ``noisy`` add noise, biases, quantisation and contact hysteresis); ``state_estimate`` picks the base
-state: ``"ekf"``, the onboard estimator (``agent.state_estimation``) fed by the readings alone and
-started at the scout's known start pose, or ``"truth"``, the simulator's (the oracle, for comparison).
+state: ``"ekf"``, the onboard estimator (``agent.state_estimation``, its compiled per-tick path
+``StateEstimator.step_tick``, loaded when the scout is made) fed by the readings alone and started at
+the scout's known start pose, or ``"truth"``, the simulator's (the oracle, for comparison).
 
 Frames (docs/design.md "ProprioFrames"): joints in pinocchio's order; ``q``, ``qd``, ``contact``,
 ``imu_acc``, ``imu_gyro`` exactly the sensor readings of the tick (so an estimator re-run on the frames
@@ -40,7 +41,7 @@ import numpy as np
 
 from agent.kinematics import RobotModel
 from agent.state_estimation.config import EstimatorConfig
-from agent.state_estimation.estimator import SensorBatch, StateEstimator
+from agent.state_estimation.estimator import StateEstimator
 from schemas.limits import FEET
 from schemas.messages import ProprioFrames
 from sim_fleet.control.params import NOMINAL_GRAVITY_MPS2, NOMINAL_MASS_KG, TrotParams
@@ -175,6 +176,7 @@ class SimScout:
         """The onboard estimator, started at the pose the scout is placed at (a robot knows its start
         pose in the mission frame; everything after comes from its sensors)."""
         qpos = self.data.qpos
+        StateEstimator.prepare()  # the compiled filter loaded before the first tick, not during the run
         return StateEstimator(RobotModel.load(self.robot), config, start_p=qpos[0:3].copy(),
                               start_q=qpos[[4, 5, 6, 3]])
 
@@ -255,11 +257,9 @@ class SimScout:
             qpos, qvel = self.data.qpos, self.data.qvel
             return BaseEstimate(pos_m=qpos[0:3].copy(), quat_xyzw=qpos[[4, 5, 6, 3]],
                                 vel_mps=qvel[0:3].copy(), w_b_radps=qvel[3:6].copy())
-        e = self.estimator.step_sensors(SensorBatch(
-            t_s=np.array([sensors.t_s]), q=sensors.q_rad[None], qd=sensors.qd_radps[None],
-            imu_acc=sensors.imu_acc_mps2[None], imu_gyro=sensors.imu_gyro_radps[None],
-            contact=sensors.contact[None], gravity_mps2=self.gravity), validate=False)  # its own readings
-        return BaseEstimate(pos_m=e.base_p[0], quat_xyzw=e.base_q[0], vel_mps=e.base_v[0], w_b_radps=e.base_w[0])
+        e = self.estimator.step_tick(sensors.t_s, sensors.q_rad, sensors.qd_radps, sensors.imu_acc_mps2,
+                                     sensors.imu_gyro_radps, sensors.contact, self.gravity)  # the compiled tick
+        return BaseEstimate(pos_m=e.base_p, quat_xyzw=e.base_q, vel_mps=e.base_v, w_b_radps=e.base_w)
 
     # -- stepping -----------------------------------------------------------------------------------
     def step_batch(self, duration_s: float = 0.1) -> tuple[ProprioFrames, TruthBatch]:

@@ -2,8 +2,9 @@
 
 Why the MIT Cheetah 3 split (an attitude filter, then a linear KF of p, v and the four contact points)
 rather than Bloesch et al.'s EKF: with the attitude given, the translation filter is linear with a
-constant structure and a covariance that depends only on which feet are used, so per-tick Python stays
-cheap (≥ 10⁴ frames/s) and exactly reproducible; the EKF's extra coupling (attitude and biases in the
+constant structure and a covariance that depends only on which feet are used, so a frame is a few
+thousand flops (compiled, :mod:`~agent.state_estimation.tick`: ~30 µs with the kinematics) and exactly
+reproducible; the EKF's extra coupling (attitude and biases in the
 state) buys little here, since yaw is unobservable either way and roll/pitch come from gravity.
 
 A robot knows its start pose in the mission frame: the first frame's ``base_p`` and ``base_q`` (or the
@@ -22,8 +23,10 @@ import numpy.typing as npt
 from agent.kinematics import RobotModel
 from agent.state_estimation.attitude import AttitudeState, integrate_attitude, rotate, rotation_matrices
 from agent.state_estimation.config import EstimatorConfig
-from agent.state_estimation.kalman import LegKalmanFilter
+from agent.state_estimation.fast_path import TickEstimate, TickPath, check_tick
+from agent.state_estimation.kalman import N_STATE, LegKalmanFilter
 from agent.state_estimation.legs import foot_kinematics, leg_measurements
+from agent.state_estimation.slots import O_BIAS, O_CHI2, O_COV, O_P, O_Q, O_REJECTED, O_TRUSTED, O_USED, O_V, O_W
 from schemas.messages import ProprioFrames
 
 FloatArray = npt.NDArray[np.float64]
@@ -105,8 +108,13 @@ class StateEstimator:
         config: EstimatorConfig | None = None,
         start_p: npt.ArrayLike | None = None,
         start_q: npt.ArrayLike | None = None,
+        compiled: bool = True,
     ) -> None:
         self.robot = robot
+        self.compiled = compiled
+        """Batches through the compiled filter (:mod:`agent.state_estimation.tick`, the per-tick fast
+        path's code, so both give the same bits); False: the numpy reference (:mod:`.kalman`,
+        :mod:`.attitude`, :mod:`.legs`), equal to the last bits of P and x."""
         self.config = config or EstimatorConfig()
         self._start = (start_p, start_q)
         self._attitude: AttitudeState | None = None
@@ -114,6 +122,8 @@ class StateEstimator:
         self._clock = _ContactClock(np.zeros(4, bool), np.full(4, -np.inf))
         self.t_s: float | None = None
         """Mission time of the newest frame estimated."""
+        self._fast: TickPath | None = None
+        """The per-tick fast path's packed state while it is in use (:meth:`step_tick`)."""
 
     def _check(self, frames: ProprioFrames) -> None:
         if frames.robot != self.robot.name:
@@ -156,6 +166,48 @@ class StateEstimator:
         is checked, at the boundary."""
         return self._step(sensors, checked=not validate)
 
+    def step_tick(
+        self, t_s: float, q: FloatArray, qd: FloatArray, imu_acc: FloatArray, imu_gyro: FloatArray,
+        contact: BoolArray, gravity_mps2: float,
+    ) -> TickEstimate:
+        """Estimate one frame of raw readings ((12,) joints, (3,) IMU, (4,) contact flags): the closed
+        loop's call, compiled (:mod:`agent.state_estimation.tick`), ~30 µs instead of ~400 µs for a
+        one-frame :meth:`step_sensors`, with the same results (the update's sums in another order: the
+        last bits of ``P`` and ``x``). Only the time and gravity are checked (the caller's own readings,
+        as ``step_sensors(validate=False)``); batches and ticks may alternate."""
+        problem = check_tick(t_s, self.t_s, gravity_mps2)
+        if problem is not None:
+            raise EstimationError(problem)
+        contact = np.asarray(contact, dtype=np.bool_)
+        est = self._fast_path().step(float(t_s), q, qd, imu_acc, imu_gyro, contact, gravity_mps2)
+        self.t_s = float(t_s)
+        return est
+
+    @staticmethod
+    def prepare() -> float:
+        """Load the compiled filter now (numba's import and its cache, about 1.3 s; 11 s to compile on
+        the first use after an install), so that a closed loop's first tick does not pay for it;
+        returns the seconds the load took (after the import)."""
+        from agent.state_estimation import tick
+
+        return tick.warm()
+
+    def _fast_path(self) -> TickPath:
+        """The compiled path's packed state (made from the batch path's objects on first use)."""
+        if self._fast is None:
+            if self._kf is None:
+                self._start_filters(None, None)
+            assert self._attitude is not None and self._kf is not None
+            self._fast = TickPath(self.robot, self.config, self._attitude, self._clock, self._kf)
+        return self._fast
+
+    def _leave_fast_path(self) -> None:
+        """Hand the fast path's state back to the batch path's objects (before a batch)."""
+        if self._fast is not None:
+            assert self._attitude is not None and self._kf is not None
+            self._fast.unpack(self._attitude, self._clock, self._kf)
+            self._fast = None
+
     def _step(self, sensors: SensorBatch, checked: bool) -> EstimateBatch:
         """``checked``: the arrays come from a validated ProprioFrames (shapes, finite values, order)."""
         s = sensors
@@ -168,6 +220,9 @@ class StateEstimator:
             raise EstimationError(f"batch starts at t={t[0]} before the previous batch's end {self.t_s}")
         if not checked:
             _check_sensors(s, len(t))
+        if self.compiled:
+            return self._step_compiled(t, s)
+        self._leave_fast_path()
         if self._kf is None:
             self._start_filters(None, None)
         assert self._attitude is not None and self._kf is not None
@@ -195,6 +250,18 @@ class StateEstimator:
             t_s=t, base_p=trace.x[:, 0:3].copy(), base_q=quat, base_v=trace.x[:, 3:6].copy(), base_w=omega_b,
             gyro_bias=bias,
             trusted=trusted, used=trace.used, rejected=trace.rejected, chi2=trace.chi2, cov_diag=trace.p_diag,
+        )
+
+    def _step_compiled(self, t: FloatArray, s: SensorBatch) -> EstimateBatch:
+        """The batch through the compiled filter, frame by frame (the fast path's code)."""
+        out = self._fast_path().run(t, s.q, s.qd, s.imu_acc, s.imu_gyro, s.contact, s.gravity_mps2)
+        self.t_s = float(t[-1])
+        return EstimateBatch(
+            t_s=t, base_p=out[:, O_P:O_P + 3].copy(), base_q=out[:, O_Q:O_Q + 4].copy(),
+            base_v=out[:, O_V:O_V + 3].copy(), base_w=out[:, O_W:O_W + 3].copy(),
+            gyro_bias=out[:, O_BIAS:O_BIAS + 3].copy(), trusted=out[:, O_TRUSTED:O_TRUSTED + 4] != 0.0,
+            used=out[:, O_USED:O_USED + 4] != 0.0, rejected=out[:, O_REJECTED:O_REJECTED + 4] != 0.0,
+            chi2=out[:, O_CHI2:O_CHI2 + 4].copy(), cov_diag=out[:, O_COV:O_COV + N_STATE].copy(),
         )
 
     def reestimate(self, frames: ProprioFrames) -> ProprioFrames:
