@@ -16,7 +16,7 @@ import numpy.typing as npt
 from scipy import ndimage
 
 from fusion_server.exploration.field import FieldGrid
-from fusion_server.exploration.hazard import HazardCost, add_hazard
+from fusion_server.exploration.hazard import HazardCost, add_hazard, edge_mask
 from fusion_server.paths import Prior, Weights, cell_cost
 from schemas.limits import SLIP_LAYER, STATS_LAYERS
 from schemas.raster import GetTile, read_window
@@ -65,7 +65,7 @@ class MapGrid:
     def read(get_tile: GetTile, field: FieldGrid, weights: Weights, prior: Prior, margin_cells: int = 4,
              hazard: HazardCost | None = None) -> MapGrid:
         """Read the field (plus ``margin_cells`` around it, room for paths along its edge) from the map;
-        with ``hazard``, steep known ground and the unknown just beyond it cost more."""
+        with ``hazard``, steep known ground, the unknown just beyond it and the field's edge band cost more."""
         ix0, iy0 = field.ix0 - margin_cells, field.iy0 - margin_cells
         nx, ny = field.nx + 2 * margin_cells, field.ny + 2 * margin_cells
 
@@ -80,7 +80,8 @@ class MapGrid:
         grid = MapGrid.of(known, cost, field, margin_cells)
         if hazard is None:
             return grid
-        cost, mask = add_hazard(grid.cost, read("elevation", "mean"), known, field.res_m, hazard)
+        edge = edge_mask(ix0, iy0, nx, ny, field.res_m, field.field, hazard.edge_m)
+        cost, mask = add_hazard(grid.cost, read("elevation", "mean"), known, field.res_m, hazard, edge)
         return MapGrid(grid.ix0, grid.iy0, grid.nx, grid.ny, grid.res_m, grid.known, cost, grid.inside,
                        field, mask)
 

@@ -7,6 +7,12 @@ known cell whose elevation slope (central differences over known neighbours) exc
 likely goes on. Both get ``hazard_cost`` added per metre, so the planner's travel costs, targets and
 paths (the same cost grid) route round them instead of through them; the rest of the cost is
 :func:`fusion_server.paths.cell_cost`'s, unchanged.
+
+The field's *edge band* is costly the same way: the cells within ``edge_m`` of the field's border and
+those outside it. The scouts walk on their own estimates, which drift by up to about half a metre, and
+the simulated ground ends a metre beyond the field: a path along the edge, placed by a drifted estimate,
+walks off it. Edge blocks' centres (the targets) lie ``block_m / 2`` = 1 m inside, on the band's inner
+border, so every block stays reachable and its walk still maps it.
 """
 
 from __future__ import annotations
@@ -35,9 +41,15 @@ class HazardCost:
     hazard_cost: float = 20.0
     """Added cost per metre (typical ground costs about 1.5): a detour of several metres beats one metre
     of crater."""
+    edge_m: float = 1.0
+    """Width of the field's costly edge band (and everything outside the field): twice the onboard
+    estimate's drift of about 0.5 m, and no wider than half a 2 m block, so edge blocks' centres stay
+    outside it."""
+    edge_cost: float = 20.0
+    """Added cost per metre in the edge band: a path runs along the band's inner border, not in it."""
 
     def check(self) -> None:
-        for name in ("steep_deg", "rim_m", "hazard_cost"):
+        for name in ("steep_deg", "rim_m", "hazard_cost", "edge_m", "edge_cost"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
@@ -82,8 +94,25 @@ def hazard_mask(elevation_m: np.ndarray, known: BoolArray, res_m: float, rule: H
     return steep | (near & ~known)
 
 
+def edge_mask(ix0: int, iy0: int, nx: int, ny: int, res_m: float, field: tuple[float, float, float, float],
+              edge_m: float) -> BoolArray:
+    """``(ny, nx)`` over the window of cells ``(ix0, iy0, nx, ny)``: cells whose centre lies outside the
+    field shrunk by ``edge_m`` on every side (the edge band and all outside the field)."""
+    xmin, ymin, xmax, ymax = field
+    cx = (np.arange(ix0, ix0 + nx) + 0.5) * res_m
+    cy = (np.arange(iy0, iy0 + ny) + 0.5) * res_m
+    in_x = (cx > xmin + edge_m) & (cx < xmax - edge_m)
+    in_y = (cy > ymin + edge_m) & (cy < ymax - edge_m)
+    return ~(in_y[:, None] & in_x[None, :])
+
+
 def add_hazard(cost: np.ndarray, elevation_m: np.ndarray, known: BoolArray, res_m: float,
-               rule: HazardCost) -> tuple[np.ndarray, BoolArray]:
-    """``cost`` with ``hazard_cost`` added on the hazard mask, and the mask."""
+               rule: HazardCost, edge: BoolArray | None = None) -> tuple[np.ndarray, BoolArray]:
+    """``cost`` with ``hazard_cost`` added on the hazard mask and ``edge_cost`` on ``edge`` (the
+    :func:`edge_mask`, None: no edge band), and the union of both masks."""
     mask = hazard_mask(elevation_m, known, res_m, rule)
-    return np.where(mask, cost + rule.hazard_cost, cost), mask
+    out = np.where(mask, cost + rule.hazard_cost, cost)
+    if edge is not None:
+        out = np.where(edge, out + rule.edge_cost, out)
+        mask = mask | edge
+    return out, mask

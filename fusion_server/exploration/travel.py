@@ -9,11 +9,13 @@ hundreds of frontier blocks per re-plan needs (``paths.plan`` answers one start 
 straightens it (any-angle by line of sight): an 8-connected path over uniform unknown ground is a
 staircase of straight and diagonal legs, longer than the straight line and full of turns for the trot;
 a leg is replaced by the straight segment whenever no cell under that segment costs more than the
-dearest cell of the legs it replaces, so a shortcut never cuts across ground the path went round.
+dearest cell of the legs it replaces and the segment costs no more than those legs, so a shortcut
+never cuts across ground the path went round.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -77,10 +79,14 @@ def segment_cells(a: tuple[int, int], b: tuple[int, int]) -> tuple[np.ndarray, n
 def smooth_cells(cells: list[tuple[int, int]], cost: np.ndarray) -> list[tuple[int, int]]:
     """``cells`` (a path) reduced to the vertices of its line-of-sight shortcuts: from each vertex, the
     farthest later cell whose straight segment meets no cell dearer than the dearest path cell between
-    them (and no infinite one)."""
+    them (and no infinite one) and costs no more than that stretch of the path (the line integrals in
+    cell units). The second rule keeps a path that starts on dear ground (a scout in the field's edge
+    band or on a steep wall) leaving it the cheapest way, instead of cutting straight along it."""
     if len(cells) <= 2:
         return list(cells)
     path_cost = np.array([cost[r, c] for r, c in cells])
+    steps = np.array([math.hypot(b[0] - a[0], b[1] - a[1]) for a, b in itertools.pairwise(cells)])
+    along = np.concatenate([[0.0], np.cumsum(steps * 0.5 * (path_cost[1:] + path_cost[:-1]))])
     out = [cells[0]]
     i = 0
     while i < len(cells) - 1:
@@ -88,7 +94,10 @@ def smooth_cells(cells: list[tuple[int, int]], cost: np.ndarray) -> list[tuple[i
         for j in range(len(cells) - 1, i + 1, -1):
             rows, cols = segment_cells(cells[i], cells[j])
             seg = cost[rows, cols]
-            if np.all(np.isfinite(seg)) and float(seg.max()) <= float(path_cost[i:j + 1].max()) + 1e-9:
+            if not (np.all(np.isfinite(seg)) and float(seg.max()) <= float(path_cost[i:j + 1].max()) + 1e-9):
+                continue
+            length = math.hypot(cells[j][0] - cells[i][0], cells[j][1] - cells[i][1])
+            if length * float(seg.mean()) <= float(along[j] - along[i]) * (1.0 + 1e-6) + 1e-9:
                 best = j
                 break
         out.append(cells[best])
