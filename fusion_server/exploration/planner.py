@@ -272,9 +272,13 @@ class Planner:
         cand_rows = np.array([grid.nearest_cell(float(x), float(y)) for x, y in centres])
         graph = cost_graph(grid.cost, grid.res_m)
         travel: dict[str, np.ndarray] = {}
+        escape: dict[str, float] = {}
+        clear = None if grid.hazard is None else ~grid.hazard
         for s in free:
             dist = travel_costs(graph, (grid.ny, grid.nx), grid.nearest_cell(s.x, s.y))
             travel[s.agent] = dist[cand_rows[:, 0], cand_rows[:, 1]]
+            reach = dist[clear] if clear is not None and clear.any() else np.zeros(1)
+            escape[s.agent] = float(np.min(reach)) if np.isfinite(reach).any() else 0.0
         pending = list(free)
         while pending:
             unknown = ~block_known.copy()
@@ -284,7 +288,8 @@ class Planner:
             best: tuple[float, ScoutView, int] | None = None
             for s in pending:
                 mine = None if owner is None else owner == s.agent
-                choice = self._best_for(grid, s, centres, bx, by, travel[s.agent], unknown, taken, mine)
+                choice = self._best_for(grid, s, centres, bx, by, travel[s.agent], unknown, taken, mine,
+                                        escape[s.agent])
                 if choice is not None and (best is None or choice[0] > best[0]):
                     best = (choice[0], s, choice[1])
             if best is None:
@@ -296,16 +301,18 @@ class Planner:
 
     def _best_for(self, grid: MapGrid, s: ScoutView, centres: np.ndarray, bx: np.ndarray, by: np.ndarray,
                   cost: np.ndarray, unknown: np.ndarray, taken: set[Block],
-                  mine: np.ndarray | None = None) -> tuple[float, int] | None:
+                  mine: np.ndarray | None = None, escape: float = 0.0) -> tuple[float, int] | None:
         """``(score, candidate index)`` of the best candidate for scout ``s``, None without one.
 
         Preferences narrow the candidates only while some remain: the scout's own region (``mine``),
-        then those within ``near_cost``, then ``separation_m`` from other targets."""
+        then those within ``near_cost`` beyond ``escape`` (the scout's cost of leaving the hazard or edge
+        cells it stands on, 0 elsewhere: a scout in the field's edge band would otherwise find every
+        candidate "far" and take the longest walk), then ``separation_m`` from other targets."""
         cfg = self.config
         ok = np.isfinite(cost) & np.array([(int(i), int(j)) not in taken for i, j in zip(bx, by, strict=True)])
         if not ok.any():
             return None
-        for prefer in (mine, cost <= cfg.near_cost):
+        for prefer in (mine, cost - escape <= cfg.near_cost):
             if prefer is not None and (ok & prefer).any():
                 ok = ok & prefer
         gain = self._segment_gain(grid, (s.x, s.y), centres, unknown)

@@ -14,6 +14,7 @@ from hypothesis import strategies as st
 
 from fusion_server.exploration.field import FieldGrid
 from fusion_server.exploration.hazard import HazardCost, add_hazard, edge_mask
+from fusion_server.exploration.planner import PlannerConfig
 from fusion_server.exploration.travel import cheapest_cells, cost_graph, segment_cells, smooth_cells
 
 RES = 0.25
@@ -98,3 +99,32 @@ def test_paths_between_block_centres_never_enter_the_band(a: tuple[int, int], b:
     goal = (-9.0 + 2.0 * b[0], -9.0 + 2.0 * b[1])
     pts = _path_points(start, goal, 1.0)
     assert min((_inset_m(p) for p in pts), default=math.inf) >= 1.0 - RES / 2
+
+
+def test_the_services_task_path_for_a_scout_by_the_edge_runs_inside_the_band() -> None:
+    """The exploration service end to end (a real Registry, the planner, the path): a scout whose status
+    puts it 0.3 m from the field's lower border gets a path that leaves the band within a metre and then
+    stays out of it to its target."""
+    from fusion_server.exploration.service import Exploration
+    from fusion_server.registry import Registry
+    from schemas.messages import AgentStatus, Pose, Twist
+
+    registry = Registry(default_res_m=RES)
+    with registry.lock:
+        agent = registry.create_mission("m").agent("scout-1")
+        agent.observe_status(AgentStatus(mission="m", agent="scout-1", epoch=1, t=1.0, robot="laikago",
+                                         pose=Pose(p=(-9.0, -9.7, 0.4), q=(0.0, 0.0, 0.0, 1.0)),
+                                         twist=Twist(v=(0, 0, 0), w=(0, 0, 0))), 0.0, 0.5, 1.0)
+    registry.set_online("m", "scout-1", True)
+    task = Exploration(registry, FIELD).task("m", "scout-1")
+    assert task.reason == "frontier" and task.target is not None and len(task.path) >= 2
+    assert _inset_m(task.target) >= 1.0 - 1e-9  # a block centre
+    # a near target, as for a scout off the band (leaving the band does not make every target "far")
+    assert math.dist(task.target, (-9.0, -9.7)) <= PlannerConfig().near_cost / PlannerConfig().unknown_cost + 1.0
+    assert task.path[0] == (-9.0, -9.7)
+    dense = []
+    for p, q in itertools.pairwise(task.path):
+        n = max(2, math.ceil(math.dist(p, q) / 0.05))
+        dense += [(p[0] + (q[0] - p[0]) * k / n, p[1] + (q[1] - p[1]) * k / n) for k in range(n + 1)]
+    away = [p for p in dense if math.dist(p, task.path[0]) > 1.0]
+    assert away and min(_inset_m(p) for p in away) >= 1.0 - RES
