@@ -44,52 +44,52 @@ class TickEstimate:
     @property
     def base_p(self) -> FloatArray:
         """(3,) m, mission frame."""
-        return self._out[0:3]
+        return self._out[k.O_P:k.O_Q]
 
     @property
     def base_q(self) -> FloatArray:
         """(4,) world_R_base (x, y, z, w), w >= 0."""
-        return self._out[3:7]
+        return self._out[k.O_Q:k.O_V]
 
     @property
     def base_v(self) -> FloatArray:
         """(3,) m/s, mission frame."""
-        return self._out[7:10]
+        return self._out[k.O_V:k.O_W]
 
     @property
     def base_w(self) -> FloatArray:
         """(3,) rad/s, base frame, bias-corrected gyro."""
-        return self._out[10:13]
+        return self._out[k.O_W:k.O_BIAS]
 
     @property
     def gyro_bias(self) -> FloatArray:
         """(3,) rad/s, the bias subtracted."""
-        return self._out[13:16]
+        return self._out[k.O_BIAS:k.O_COV]
 
     @property
     def cov_diag(self) -> FloatArray:
         """(18,) diagonal of P."""
-        return self._out[16:34]
+        return self._out[k.O_COV:k.O_CHI2]
 
     @property
     def chi2(self) -> FloatArray:
         """(4,) velocity-innovation χ² of the trusted feet, NaN otherwise."""
-        return self._out[34:38]
+        return self._out[k.O_CHI2:k.O_TRUSTED]
 
     @property
     def trusted(self) -> BoolArray:
         """(4,) in contact and past the touchdown blank."""
-        return self._out[38:42] != 0.0
+        return self._out[k.O_TRUSTED:k.O_USED] != 0.0
 
     @property
     def used(self) -> BoolArray:
         """(4,) fused in this tick's update."""
-        return self._out[42:46] != 0.0
+        return self._out[k.O_USED:k.O_REJECTED] != 0.0
 
     @property
     def rejected(self) -> BoolArray:
         """(4,) trusted but beyond the χ² gate (or held for a blank after it)."""
-        return self._out[46:50] != 0.0
+        return self._out[k.O_REJECTED:k.N_OUT] != 0.0
 
 
 def _config_array(config: EstimatorConfig, foot_radius_m: FloatArray) -> FloatArray:
