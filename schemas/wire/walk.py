@@ -2,7 +2,7 @@
 
 The batched decoder's per-payload cost was structural: msgspec builds ~30 ``bytes`` objects per delta
 (one per layer field), then Python joins them per field and numpy checks them. This walk reads every
-payload of a batch straight from their concatenation, in two compiled passes:
+payload of a batch straight from its bytes, where it lies (:func:`in_place`), in two compiled passes:
 
 1. :func:`scan` checks each payload's *canonical* form — what ``encode`` writes: a 12-entry map with
    the keys in encode's order, ``seq`` an integer, ``t`` a float64, ``layers`` a map of distinct known
