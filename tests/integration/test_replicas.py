@@ -78,7 +78,11 @@ def test_replicas_with_one_killed_and_restarted_serve_the_offline_merge(
             want = merge_grids(grids.values())
             assert len(want) >= 4  # the routes cross tile borders
 
-            assert a.counter("deltas_gap") > 0 and a.counter("resync_applied") > 0  # the losses were real
+            # The losses were real: a healed what the agents' faults dropped (30 %). Most of it through
+            # the statuses' digests, not seq gaps: a replica sees only 30-40 deltas here, a few per
+            # tile, so a dropped delta is often its tile's last and no later one shows the gap
+            # (deltas_gap was 0 in one run of four).
+            assert a.counter("resync_applied") > 0
             assert b.counter("deltas_applied") > 0 and b.counter("resync_applied") > 0  # b took part after restart
             assert wait_for(lambda: every_replica_serves(router, MISSION, want, 2), 30.0, every_s=0.5), {
                 replier: len(tiles) for replier, tiles in fused_by_replier(router, MISSION).items()}
