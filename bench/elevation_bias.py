@@ -24,9 +24,6 @@ from typing import Any
 
 import numpy as np
 
-from agent.config import AgentConfig
-from agent.kinematics import RobotModel
-from agent.pipeline import ScoutPipeline
 from sim_fleet import evaluate
 from sim_fleet import slip_tuning as tuning
 from sim_fleet.terrains.registry import make_terrain
@@ -34,18 +31,11 @@ from sim_fleet.terrains.registry import make_terrain
 GRADIENT_STEP_M = 0.05
 
 
-def replay(cache: Path, run: tuning.SlipRun) -> dict[str, Any]:
+def bias_of_run(cache: Path, run: tuning.SlipRun) -> dict[str, Any]:
     """One run: the map's elevation score and the bias its estimated poses predict."""
-    robot = RobotModel.load(tuning.ROBOT)
-    agent = tuning._agent(run)
-    pipeline = ScoutPipeline(robot, AgentConfig(mission="elevation-bias", agent=agent, robot=tuning.ROBOT))
-    times, positions = [], []
-    for frames in tuning.read_frames(tuning.run_dir(cache, run) / "rec" / f"{agent}.proprio"):
-        pipeline.step(frames)
-        times.append(frames.t)
-        positions.append(frames.base_p)
-    pipeline.flush()
-    t, est = np.concatenate(times), np.concatenate(positions)
+    pipeline, batches = tuning.replay(cache, run)
+    t = np.concatenate([frames.t for frames in batches])
+    est = np.concatenate([frames.base_p for frames in batches])
     with np.load(tuning.truth_path(cache, run)) as truth:
         true_p = np.stack([np.interp(t, truth["t"], truth["base_p"][:, k]) for k in range(3)], axis=1)
     err = est - true_p
@@ -66,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", type=Path, required=True, help="a slip-tuning cache with recorded runs")
     args = ap.parse_args(argv)
     runs = tuning.recorded_runs(args.cache, tuning.RUNS)
-    out = {"bench": "elevation_bias", "runs": {run.name: replay(args.cache, run) for run in runs}}
+    out = {"bench": "elevation_bias", "runs": {run.name: bias_of_run(args.cache, run) for run in runs}}
     print(json.dumps(out, indent=1))
     return 0
 

@@ -461,23 +461,34 @@ def _cell_classes(terrain: Any, ix: np.ndarray, iy: np.ndarray, res_m: float) ->
     return s.min(axis=0) >= SLOPED_MIN_DEG, s.max(axis=0) <= FLAT_MAX_DEG
 
 
+def replay(cache: Path, run: SlipRun, config: SlipConfig | None = None, until_s: float = math.inf
+           ) -> tuple[Any, list[ProprioFrames]]:
+    """A recorded run's frame batches (those starting by ``until_s``) stepped through a fresh agent
+    pipeline with ``config`` (the defaults without), flushed; the pipeline and those batches."""
+    from agent.pipeline import ScoutPipeline
+
+    agent = _agent(run)
+    slip = config if config is not None else SlipConfig()
+    pipeline = ScoutPipeline(RobotModel.load(ROBOT), AgentConfig(mission="replay", agent=agent, robot=ROBOT, slip=slip))
+    stepped: list[ProprioFrames] = []
+    for frames in read_frames(run_dir(cache, run) / "rec" / f"{agent}.proprio"):
+        if float(frames.t[0]) > until_s:
+            break
+        pipeline.step(frames)
+        stepped.append(frames)
+    pipeline.flush()
+    return pipeline, stepped
+
+
 def slope_counts(cache: Path, data: RunData, config: SlipConfig) -> dict[str, int]:
     """The run's frames (up to the scored span's end) replayed through a fresh agent pipeline with
     ``config``; the footholds and slip events its map holds in all, in the sloped and in the flat cells
     (cells at the agent's estimated positions, classes by the true terrain); and, as a cross-check, the
     truth's stances and slip events in all and in both classes, by each stance's mean true contact point."""
-    from agent.pipeline import ScoutPipeline
     from sim_fleet.terrains.registry import make_terrain
 
     run = data.run
-    robot = RobotModel.load(ROBOT)
-    pipeline = ScoutPipeline(robot, AgentConfig(mission="slip-tuning", agent=_agent(run), robot=ROBOT, slip=config))
-    t_end = float(data.foot_limit_s.max())
-    for frames in read_frames(run_dir(cache, run) / "rec" / f"{_agent(run)}.proprio"):
-        if float(frames.t[0]) > t_end:
-            break
-        pipeline.step(frames)
-    pipeline.flush()
+    pipeline, _ = replay(cache, run, config, float(data.foot_limit_s.max()))
     terrain = make_terrain(run.terrain, seed=run.seed)
     fh = pipeline.grid.raster("slip", "footholds")
     ev = pipeline.grid.raster("slip", "events")
