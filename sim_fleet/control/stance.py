@@ -4,10 +4,18 @@ Variables: the four feet's contact forces f (12, world frame, force exerted by t
 
     minimise   ‖A f - b‖²_S + α‖f‖² + β‖f - f_prev‖²
     subject to f_min ≤ n·f ≤ f_max            (stance feet; 0 ≤ n·f ≤ 0 for swing feet)
-               |t_k·f| ≤ μ n·f, k = 1, 2       (friction pyramid in the terrain frame)
+               |t_1·f| + |t_2·f| ≤ μ n·f       (friction pyramid in the terrain frame)
 
 with A = [I I I I; [r_1]× … [r_4]×] (r_i from the CoM to contact i) and b the desired wrench about the
 CoM (world frame).
+
+The pyramid is the one *inscribed* in the cone (faces ±t_1 ± t_2): the force a pyramid foot can take,
+as MuJoCo's pyramidal cone (edges n ± μ t_k) bounds it, and inside any round cone of the same μ. The
+box |t_k·f| ≤ μ n·f of the first version let the QP ask for μ along the slope *and* μ across it, √2 μ
+together: on ``ramp:20`` (μ 0.45 under the feet, tan 20° = 0.36 needed against gravity alone) it asked
+for a lateral share next to a near-μ uphill share that no foot could take, the feet slid, the onboard
+estimate (whose legs see a sliding foot as body motion) lagged the slide, and three of four 20° runs
+fell (docs/simulation.md "Stance forces").
 """
 
 from __future__ import annotations
@@ -88,7 +96,8 @@ class BalanceQP:
         t2 = np.array([n[1] * t1[2] - n[2] * t1[1], n[2] * t1[0] - n[0] * t1[2],
                        n[0] * t1[1] - n[1] * t1[0]])
         mu = self.mu
-        block = np.array([n, t1 - mu * n, t1 + mu * n, t2 - mu * n, t2 + mu * n])
+        d1, d2 = t1 + t2, t1 - t2  # the inscribed pyramid's faces: |d_k·f| ≤ μ n·f
+        block = np.array([n, d1 - mu * n, d1 + mu * n, d2 - mu * n, d2 + mu * n])
         for i in range(4):
             self._rows[_ROWS_PER_FOOT * i:_ROWS_PER_FOOT * (i + 1), 3 * i:3 * i + 3] = block
         self._solver.update_data_mat(P_x=None, P_i=None,

@@ -45,7 +45,40 @@ def test_qp_swing_feet_carry_no_force_and_friction_holds() -> None:
         fn = f[i] @ normal
         ft = np.linalg.norm(f[i] - fn * normal)
         assert fn >= 1.0 - 1e-2
-        assert ft <= 0.5 * math.sqrt(2.0) * fn + 1e-2  # pyramid inside the circumscribed cone
+        assert ft <= 0.5 * fn + 1e-2  # the inscribed pyramid lies inside the cone
+
+
+def _terrain_axes(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The QP's tangent axes for a plane normal: t1 up the x slope, t2 = n × t1 across it."""
+    t1 = np.array([normal[2], 0.0, -normal[0]])
+    t1 /= np.linalg.norm(t1)
+    return t1, np.cross(normal, t1)
+
+
+@pytest.mark.parametrize("lateral_n", [0.0, 6.0, 12.0])
+def test_qp_forces_fit_the_inscribed_pyramid_on_a_slope(lateral_n: float) -> None:
+    """On a 20° slope the weight alone needs tan 20° = 0.36 of μ 0.5 uphill; a wrench that also asks
+    for a lateral force must get stance forces with |t1·f| + |t2·f| ≤ μ n·f (what MuJoCo's pyramidal
+    cone and any round cone of μ let a foot take), never μ uphill *and* μ across (the box pyramid's
+    corner, √2 μ: the ramp:20 falls). Pure uphill demand still reaches the full μ."""
+    mu, slope = 0.5, math.radians(20.0)
+    normal = np.array([-math.sin(slope), 0.0, math.cos(slope)])
+    t1, t2 = _terrain_axes(normal)
+    weight = 41.2
+    # the weight, a strong uphill push (more than μ can give) and a lateral push, on two diagonal feet
+    w = np.array([weight * math.tan(slope) + 30.0, lateral_n, weight, 0.0, 0.0, 0.0])
+    qp = BalanceQP(mu=mu, f_min=1.0, f_max=150.0)
+    stance = (True, False, False, True)
+    for _ in range(20):  # warm start settles
+        f = qp.solve(R_FEET, w, stance, normal)
+    for i in (0, 3):
+        fn, f1, f2 = f[i] @ normal, f[i] @ t1, f[i] @ t2
+        assert fn > 1.0
+        assert abs(f1) + abs(f2) <= mu * fn * (1.0 + 1e-2) + 1e-2, (i, fn, f1, f2)
+    total_n = sum(f[i] @ normal for i in (0, 3))
+    total_t = np.hypot(sum(f[i] @ t1 for i in (0, 3)), sum(f[i] @ t2 for i in (0, 3)))
+    if lateral_n == 0.0:
+        assert total_t == pytest.approx(mu * total_n, rel=2e-2)  # the uphill demand saturates at μ
 
 
 def test_cycloid_ends_at_rest_with_apex() -> None:
