@@ -40,7 +40,8 @@ class TrotParams:
     height_m: float | None = None  # base height above the plane; None: the robot's stand height
     rise_frac: float = 0.5  # rise from the spawn height to the stand height in this share of stand_s
     # -- stance forces (OSQP)
-    mu: float = 0.5  # friction the QP assumes: below the ground's 0.8, a margin against slipping
+    mu: float = 0.5  # friction the QP assumes (inscribed pyramid): the field draws the ground from 0.4-0.9, so
+    # some ground is below it and feet slide there (the slips the detector is scored on); 0.4 cannot climb 20°
     f_min_n: float = 1.0  # a stance foot keeps pressing: its contact estimate stays on
     f_max_n: float = 150.0  # per foot: caps what the QP may ask of one leg
     # -- swing feet
