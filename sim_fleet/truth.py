@@ -106,8 +106,11 @@ def concat(batches: Sequence[TruthBatch]) -> TruthBatch:
 class TruthProbe:
     """Measures the per-foot contact truth of a MuJoCo state; holds the causal slip state."""
 
-    def __init__(self, model: mujoco.MjModel, info: RobotInfo) -> None:
+    def __init__(self, model: mujoco.MjModel, info: RobotInfo, compiled: bool = True) -> None:
         self.model = model
+        self.compiled = compiled
+        """Measure with the compiled kernel (:mod:`sim_fleet.truth_kernel`, the default: a few µs a tick)
+        or with the plain-Python reference below (the same numbers bit for bit, about 60 µs)."""
         self.info = info
         self.foot_of_geom = np.full(model.ngeom, -1, dtype=np.int64)
         for i, g in enumerate(info.foot_geoms):
@@ -127,12 +130,38 @@ class TruthProbe:
         self._last_normal = [(0.0, 0.0, 1.0)] * 4  # each foot's latest contact normal (up before any)
         self._stance_t0 = [math.nan] * 4  # s, start of the current stance
         self._cond_t0 = [math.nan] * 4  # s, start of the current slip condition
+        if compiled:
+            from sim_fleet import truth_kernel  # numba: imported (and the kernel loaded) only when used
+
+            self._kernel = truth_kernel.measure_row
+            self._k_limits = np.array([CONTACT_N, CONE_USAGE, SLIP_SPEED_MPS, SLIP_MIN_S, STANCE_EDGE_S])  # LIMITS
+            # the compiled path's state and constants, arrays (the same values as the lists above)
+            self._k_last_normal = np.array(self._last_normal, dtype=np.float64)
+            self._k_stance_t0 = np.full(4, math.nan)
+            self._k_cond_t0 = np.full(4, math.nan)
+            self._k_foot_of_geom = np.ascontiguousarray(self.foot_of_geom, dtype=np.int64)
+            self._k_is_trunk = np.ascontiguousarray(self.is_trunk, dtype=np.bool_)
+            self._k_foot_bodies = np.asarray(self._foot_bodies, dtype=np.int64)
+            self._k_foot_geoms = np.asarray(self._foot_geom_ids, dtype=np.int64)
+            self._k_foot_radius = np.asarray(self._foot_radius, dtype=np.float64)
 
     def measure(self, data: mujoco.MjData, out: TruthBatch, k: int, t: float) -> None:
         """Fill the contact fields of row k of ``out`` from ``data`` (after mj_step2; t: the state's
-        time, i.e. ``data.time`` before the step advanced it).
+        time, i.e. ``data.time`` before the step advanced it)."""
+        if self.compiled:
+            con = data.contact
+            self._kernel(self._k_limits, k, t, data.ncon, con.geom, con.efc_address, con.frame, con.pos, con.friction,
+                         data.efc_force, data.subtree_com[self.root_body], data.cvel, data.geom_xpos,
+                         self._k_foot_of_geom, self._k_is_trunk, self._k_foot_bodies, self._k_foot_geoms,
+                         self._k_foot_radius, self._k_last_normal, self._k_stance_t0, self._k_cond_t0,
+                         out.t, out.trunk_contact, out.normal_force, out.force, out.in_contact, out.cone_usage,
+                         out.slip_speed, out.sole_speed, out.contact_p, out.contact_n, out.slip)
+            return
+        self._measure_reference(data, out, k, t)
 
-        Plain-float Python over the few contacts: faster than numpy for 1-8 contacts."""
+    def _measure_reference(self, data: mujoco.MjData, out: TruthBatch, k: int, t: float) -> None:
+        """The plain-Python measurement (the compiled kernel's reference): plain floats over the few
+        contacts, faster than numpy for 1-8 contacts."""
         out.t[k] = t
         acc, out.trunk_contact[k] = self._accumulate(data)
         self._feet(data, acc, out, k)
