@@ -140,7 +140,7 @@ def measure_row(
         sq = fx * fx + fy * fy + fz * fz - fdn * fdn
         ft = math.sqrt(sq if sq > 0.0 else 0.0)
         mu_fn = s[10]
-        o_usage[k, i] = ft / (1e-12 if 1e-12 > mu_fn else mu_fn)  # s[10] = mu * fn
+        o_usage[k, i] = ft / (1e-12 if mu_fn < 1e-12 else mu_fn)  # s[10] = mu * fn
         sp = _point_speed(cvel, foot_bodies[i], com, px, py, pz, nx, ny, nz)
         o_speed[k, i] = sp
         o_sole[k, i] = sp
@@ -170,8 +170,8 @@ def warm() -> float:
     this module is imported: its signature is explicit); returns the seconds it took."""
     t0 = time.perf_counter()
     n, i32 = 1, np.int32
-    measure_row(np.zeros(len(LIMITS)), 0, 0.0, 0, np.zeros((0, 2), i32), np.zeros(0, i32), np.zeros((0, 9)), np.zeros((0, 3)),
-                np.zeros((0, 5)), np.zeros(0), np.zeros(3), np.zeros((1, 6)), np.zeros((1, 3)),
+    measure_row(np.zeros(len(LIMITS)), 0, 0.0, 0, np.zeros((0, 2), i32), np.zeros(0, i32), np.zeros((0, 9)),
+                np.zeros((0, 3)), np.zeros((0, 5)), np.zeros(0), np.zeros(3), np.zeros((1, 6)), np.zeros((1, 3)),
                 np.full(1, -1, np.int64), np.zeros(1, bool), np.zeros(4, np.int64), np.zeros(4, np.int64),
                 np.zeros(4), np.zeros((4, 3)), np.zeros(4), np.zeros(4),
                 np.zeros(n), np.zeros(n, bool), np.zeros((n, 4)), np.zeros((n, 4, 3)), np.zeros((n, 4), bool),

@@ -5,15 +5,17 @@ so stances, slips, chattering contacts and the causal label's edges all occur; a
 from __future__ import annotations
 
 from dataclasses import fields
+from types import SimpleNamespace
+from typing import cast
 
 import mujoco
 import numpy as np
 
+from sim_fleet.robots.info import RobotInfo
 from sim_fleet.scout import SimScout
 from sim_fleet.terrains.base import FrictionPatch
 from sim_fleet.terrains.registry import make_terrain
 from sim_fleet.truth import TruthBatch, TruthProbe, concat, label_slips
-
 
 PROBE_FIELDS = [f.name for f in fields(TruthBatch) if not f.name.startswith("base_")]
 """What the probe fills (the base pose is the scout's copy of the state, not the probe's)."""
@@ -65,11 +67,6 @@ def test_compiled_probe_equals_the_reference_on_a_sliding_ball() -> None:
     data = mujoco.MjData(model)
     data.qvel[0] = 0.5
     ball = model.body("ball").id
-    from types import SimpleNamespace
-    from typing import cast
-
-    from sim_fleet.robots.info import RobotInfo
-
     info = cast(RobotInfo, SimpleNamespace(foot_geoms=np.array([model.geom("ball").id] * 4),
                                            foot_bodies=np.array([ball] * 4), base_body=ball))
     fast, ref = TruthProbe(model, info), TruthProbe(model, info, compiled=False)
