@@ -60,6 +60,21 @@ class BalanceQP:
                 iu_cols.append(c)
         self._p_rows = np.array(iu_rows)
         self._p_cols = np.array(iu_cols)
+        self._p_flat = self._p_rows * 12 + self._p_cols  # the same entries of the C-ordered 12x12 P, flat
+        self._p_diag = np.flatnonzero(self._p_rows == self._p_cols)  # where P's diagonal lies in them
+        self._reg = self.alpha + self.beta
+        # the [r]x blocks of A as one scatter: A.flat[dst] = r.flat[src] * sign (a sign flip is exact)
+        dst, src, sign = [], [], []
+        for row, col_off, r_col, sgn in ((3, 1, 2, -1.0), (3, 2, 1, 1.0), (4, 0, 2, 1.0), (4, 2, 0, -1.0),
+                                         (5, 0, 1, -1.0), (5, 1, 0, 1.0)):
+            for i in range(4):
+                dst.append(row * 12 + 3 * i + col_off)
+                src.append(3 * i + r_col)
+                sign.append(sgn)
+        self._cross_dst, self._cross_src, self._cross_sign = np.array(dst), np.array(src), np.array(sign)
+        self._s_col = self.s[:, None]
+        self._masks: dict[tuple[bool, ...], np.ndarray] = {}
+        """The (12,) 0/1 force mask of each stance pattern seen (16 at most), made once."""
         p0 = sp.csc_matrix(np.triu(np.ones((12, 12))))
         # constraint matrix: 20 rows, each row has the 3 columns of its foot
         c_mat = np.zeros((4 * _ROWS_PER_FOOT, 12))
@@ -119,29 +134,27 @@ class BalanceQP:
         if not float(dn @ dn) < 1e-6:  # re-tilt the pyramids when the normal moved by > ~0.06°
             self._set_friction(normal)
         a = self._a
-        # [r]x blocks
-        a[3, 1::3] = -r[:, 2]
-        a[3, 2::3] = r[:, 1]
-        a[4, 0::3] = r[:, 2]
-        a[4, 2::3] = -r[:, 0]
-        a[5, 0::3] = -r[:, 1]
-        a[5, 1::3] = r[:, 0]
-        sa = a * self.s[:, None]
+        # [r]x blocks: a[3, 1::3] = -r[:, 2], a[3, 2::3] = r[:, 1], a[4, 0::3] = r[:, 2],
+        # a[4, 2::3] = -r[:, 0], a[5, 0::3] = -r[:, 1], a[5, 1::3] = r[:, 0]
+        a.ravel()[self._cross_dst] = r.ravel()[self._cross_src] * self._cross_sign
+        sa = a * self._s_col
         p = a.T @ sa
-        reg = self.alpha + self.beta
-        p.flat[::13] += reg
+        p_x = p.ravel().take(self._p_flat)  # P's upper triangle in CSC order
+        p_x[self._p_diag] += self._reg
         q = -(sa.T @ wrench) - self.beta * self.f_prev
-        mask = np.repeat(np.asarray(stance, dtype=float), 3)
+        mask = self._masks.get(stance)
+        if mask is None:
+            mask = self._masks[stance] = np.repeat(np.asarray(stance, dtype=float), 3)
         q *= mask  # swing feet: f = 0 anyway; keep their q at 0
         if stance != self._stance_key:
             self._set_bounds(stance)
             self._solver.update_data_vec(q=q, l=self._l, u=self._u)
         else:
             self._solver.update_data_vec(q=q, l=None, u=None)
-        self._solver.update_data_mat(P_x=p[self._p_rows, self._p_cols], P_i=None, A_x=None, A_i=None)
+        self._solver.update_data_mat(P_x=p_x, P_i=None, A_x=None, A_i=None)
         self._solver.solve()
         f = np.array(self._solver.solution.x)
-        if not np.all(np.isfinite(f)):
+        if not np.isfinite(f).all():
             f = self.f_prev.copy()
         f *= mask
         self.f_prev = f
