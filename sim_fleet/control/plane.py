@@ -38,8 +38,8 @@ class PlaneEstimate:
 
     def height(self, x: float, y: float) -> float:
         """Plane height (m) at (x, y)."""
-        a, b, c = self.coef
-        return float(a * x + b * y + c)
+        a, b, c = self.coef.tolist()  # plain floats: the same arithmetic, without numpy scalars' cost
+        return a * x + b * y + c
 
     def normal(self) -> np.ndarray:
         """Upward unit normal of the filtered plane."""
