@@ -164,21 +164,24 @@ class Navigator:
         self.retreated = False
 
     def _steer(self, pos: np.ndarray, t_run_s: float) -> tuple[float, float]:
-        """``(speed, yaw_rate)`` toward the current waypoint; advances past reached waypoints."""
+        """``(speed, yaw_rate)`` toward the current waypoint; advances past reached waypoints. (Plain
+        floats: numpy's elementwise differences, the same bits.)"""
         prm = self.p
         ramp = min(1.0, (t_run_s - prm.stand_s) / prm.ramp_s)
-        goal = self.route[self.wp_index]
-        d = goal - pos[0:2]
-        dist = math.hypot(d[0], d[1])
+        px, py = pos[0:2].tolist()
+        gx, gy = self.route[self.wp_index].tolist()
+        dx, dy = gx - px, gy - py
+        dist = math.hypot(dx, dy)
         while dist < prm.waypoint_tol_m and self.wp_index < len(self.route) - 1:
             self.wp_index += 1
-            d = self.route[self.wp_index] - pos[0:2]
-            dist = math.hypot(d[0], d[1])
+            gx, gy = self.route[self.wp_index].tolist()
+            dx, dy = gx - px, gy - py
+            dist = math.hypot(dx, dy)
         if dist < prm.waypoint_tol_m and self.wp_index == len(self.route) - 1:
             self.reached_goal = True
         if self.reached_goal:
             return 0.0, 0.0
-        err = wrap_rad(math.atan2(d[1], d[0]) - self.yaw_ref)
+        err = wrap_rad(math.atan2(dy, dx) - self.yaw_ref)
         yaw_rate = max(-prm.yaw_rate_max, min(prm.yaw_rate_max, prm.yaw_gain * err))
         speed = self.speed * ramp * max(0.0, math.cos(err)) * min(1.0, dist / prm.slow_down_m)
         return speed, yaw_rate
@@ -239,7 +242,8 @@ class Navigator:
     def _height(self, state: BodyState, plane: PlaneEstimate, normal: np.ndarray) -> float:
         """Base height reference: above the plane, rising smoothly from the spawn height at first."""
         prm = self.p
-        z_target = plane.height(state.pos[0], state.pos[1]) + self.height_m / normal[2]
+        x, y, _ = state.pos.tolist()
+        z_target = plane.height(x, y) + self.height_m / normal[2]
         if state.t_run_s < prm.stand_s:
             rise = min(1.0, state.t_run_s / (prm.rise_frac * prm.stand_s))
             z_target = self.z0 + (z_target - self.z0) * rise
@@ -261,16 +265,24 @@ class Navigator:
         lead = max(-prm.yaw_lead_max_rad, min(prm.yaw_lead_max_rad, wrap_rad(self.yaw_ref - state.yaw_rad)))
         self.yaw_ref = state.yaw_rad + lead
         cy, sy = math.cos(self.yaw_ref), math.sin(self.yaw_ref)
-        a, b, _ = plane.coef
+        a, b, _ = plane.coef.tolist()
         slope_f = a * cy + b * sy
         slope_l = -a * sy + b * cy
-        v_ref = np.array([speed * cy, speed * sy, speed * slope_f])
+        vx, vy = speed * cy, speed * sy
+        v_ref = np.array([vx, vy, speed * slope_f])
+        # the xy reference, on plain floats (numpy's elementwise operations, the same bits)
         p_ref = self.p_ref
-        p_ref[0:2] += v_ref[0:2] * dt
-        e = p_ref[0:2] - pos[0:2]
-        en = math.hypot(e[0], e[1])
+        rx, ry, _ = p_ref.tolist()
+        rx += vx * dt
+        ry += vy * dt
+        bx, by = pos[0:2].tolist()
+        ex, ey = rx - bx, ry - by
+        en = math.hypot(ex, ey)
         if en > prm.pos_err_max_m:
-            p_ref[0:2] = pos[0:2] + e * (prm.pos_err_max_m / en)
+            k = prm.pos_err_max_m / en
+            rx, ry = bx + ex * k, by + ey * k
+        p_ref[0] = rx
+        p_ref[1] = ry
         p_ref[2] = self._height(state, plane, normal)
         return Reference(yaw_rad=self.yaw_ref, yaw_rate=yaw_rate, cos_yaw=cy, sin_yaw=sy, slope_fwd=slope_f,
                          slope_left=slope_l, v_ref=v_ref, p_ref=p_ref)
