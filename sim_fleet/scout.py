@@ -243,11 +243,16 @@ class SimScout:
         controller may keep nothing that aliases ``MjData``."""
         d, sdata, suite = self.data, self.data.sensordata, self.sensors
         a0, g0, c0 = self._acc_adr, self._gyro_adr, self._touch_adr
-        acc, gyro = suite.imu.read(sdata[None, a0:a0 + 3], sdata[None, g0:g0 + 3])
-        q, qd = suite.encoders.read(d.qpos[None, self._qpos_adr], d.qvel[None, self._dof_adr])
-        contact = suite.contact.threshold(suite.contact.measure_force(sdata[None, c0:c0 + 4]))
-        return SensorReadings(t_s=float(d.time), q_rad=q[0], qd_radps=qd[0], contact=contact[0].view(bool),
-                              imu_acc_mps2=acc[0], imu_gyro_radps=gyro[0])
+        if g0 == a0 + 3:  # the per-tick path: one addition for both IMU sensors (MuJoCo lists them so)
+            imu = suite.imu.read_tick(sdata[a0:a0 + 6])
+            acc, gyro = imu[0:3], imu[3:6]
+        else:
+            acc_b, gyro_b = suite.imu.read(sdata[None, a0:a0 + 3], sdata[None, g0:g0 + 3])
+            acc, gyro = acc_b[0], gyro_b[0]
+        q, qd = suite.encoders.read_tick(d.qpos[self._qpos_adr], d.qvel[self._dof_adr])
+        contact = suite.contact.read_tick(sdata[c0:c0 + 4])
+        return SensorReadings(t_s=float(d.time), q_rad=q, qd_radps=qd, contact=contact, imu_acc_mps2=acc,
+                              imu_gyro_radps=gyro)
 
     def _estimate(self, sensors: SensorReadings) -> BaseEstimate:
         """The base state estimate of this tick: the onboard estimator's from ``sensors`` alone, or with

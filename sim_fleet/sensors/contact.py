@@ -52,3 +52,12 @@ class ContactModel:
             flags = np.where(last >= 0, filled, self.state)
         self.state = flags[-1].copy()
         return flags
+
+    def read_tick(self, force_true_n: np.ndarray) -> np.ndarray:
+        """One tick's contact flags (4,) bool (a fresh array) from the true normal forces (4,): the
+        measured force thresholded with the hysteresis (:meth:`measure_force` then :meth:`threshold`
+        of that row, the same flags and state)."""
+        force = np.array(force_true_n, dtype=float) if self._rows is None else force_true_n + self._rows.take(1)[0]
+        flags = force > self._threshold_n[self.state]
+        self.state = flags.view(np.uint8).copy()
+        return flags

@@ -98,3 +98,8 @@ class ImuModel:
         """Measured specific force (n, 3) m/s² and angular rate (n, 3) rad/s, base frame."""
         err = self.channels.errors(len(acc_true_mps2))  # one draw for both: accelerometer, then gyroscope
         return acc_true_mps2 + err[:, :3], gyro_true_radps + err[:, 3:]
+
+    def read_tick(self, acc_gyro_true: np.ndarray) -> np.ndarray:
+        """One tick's readings (6,): specific force then angular rate, from the true six (6,) (the
+        scout's per-tick path: one addition; the same values as :meth:`read` of that row)."""
+        return acc_gyro_true + self.channels.errors(1)[0]

@@ -37,6 +37,20 @@ class EncoderModel:
             q *= quantum
         return q, qd
 
+    def read_tick(self, q_true_rad: np.ndarray, qd_true_radps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """One tick's positions (12,) and velocities (12,) (fresh arrays) of the true ones (12,): the
+        scout's per-tick path, the same values as :meth:`read` of that row."""
+        if self._rows is None:
+            q, qd = q_true_rad.copy(), qd_true_radps.copy()
+        else:
+            row = self._rows.take(1)[0]  # position noise (12), then velocity noise (12)
+            q, qd = q_true_rad + row[:N_JOINTS], qd_true_radps + row[N_JOINTS:]
+        quantum = self.params.quantum_rad
+        if quantum > 0.0:
+            q = np.rint(q / quantum, out=q)
+            q *= quantum
+        return q, qd
+
 
 class TorqueModel:
     """Torques from motor current: truth × (1 + gain error) + white noise.
