@@ -368,3 +368,25 @@ def test_nominal_sensors_on_a_simulated_scout() -> None:
     walk = slice(11, 16)
     agree = np.mean([np.mean(r.contact == f.contact) for f, r in zip(frames[walk], readings[walk], strict=True)])
     assert agree > 0.85
+
+
+@pytest.mark.parametrize("name", ["nominal", "noisy", "ideal"])
+def test_per_tick_paths_equal_the_batch_read(name: SensorPresetName) -> None:
+    """The scout's per-tick reads (``read_tick``: IMU, encoders, contact) give the batch read's rows bit
+    for bit, and leave the contact state where the batch read leaves it."""
+    n = 700
+    acc, gyro, q, qd, tau, force = _truth(n)
+    batch_suite = _suite(name, 5)
+    batch = batch_suite.read(acc, gyro, q, qd, tau, force)
+    ticks = _suite(name, 5)
+    rows = [(ticks.imu.read_tick(np.concatenate((acc[k], gyro[k]))), *ticks.encoders.read_tick(q[k], qd[k]),
+             ticks.contact.read_tick(force[k])) for k in range(n)]
+    imu = np.array([r[0] for r in rows])
+    np.testing.assert_array_equal(imu[:, :3], batch.imu_acc)
+    np.testing.assert_array_equal(imu[:, 3:], batch.imu_gyro)
+    np.testing.assert_array_equal(np.array([r[1] for r in rows]), batch.q)
+    np.testing.assert_array_equal(np.array([r[2] for r in rows]), batch.qd)
+    flags = np.array([r[3] for r in rows])
+    assert flags.dtype == np.bool_
+    np.testing.assert_array_equal(flags.view(np.uint8), batch.contact)
+    np.testing.assert_array_equal(ticks.contact.state, batch_suite.contact.state)
