@@ -275,7 +275,6 @@ class SimScout:
         t_arr = tb.t
         q = np.empty((n, 12))
         qd = np.empty((n, 12))
-        tau = np.empty((n, 12))
         acc = np.empty((n, 3))
         gyro = np.empty((n, 3))
         contact = np.empty((n, 4), dtype=np.uint8)
@@ -285,8 +284,10 @@ class SimScout:
         est_q = np.empty((n, 4))
         est_v = np.empty((n, 3))
         est_w = np.empty((n, 3))
-        qpos, qvel, dctrl = d.qpos, d.qvel, d.ctrl
+        qpos, qvel, dctrl, act_force = d.qpos, d.qvel, d.ctrl, d.actuator_force
         ap = self._act_perm
+        base = np.empty((n, 13))  # the true base state of each tick, qpos[0:7] then qvel[0:6] (split below)
+        act = np.empty((n, len(act_force)))  # the applied torques, actuator order (permuted below)
         for k in range(n):
             mujoco.mj_step1(m, d)
             sensors = self._sense()
@@ -302,17 +303,21 @@ class SimScout:
             est_q[k] = est.quat_xyzw
             est_v[k] = est.vel_mps
             est_w[k] = est.w_b_radps
-            tb.base_p[k] = qpos[0:3]
-            tb.base_q[k] = qpos[[4, 5, 6, 3]]
-            tb.base_v[k] = qvel[0:3]
-            tb.base_w[k] = qvel[3:6]
+            row = base[k]
+            row[0:7] = qpos[0:7]
+            row[7:13] = qvel[0:6]
             p_des[k] = ctrl.foot_p_des_b
             v_des[k] = ctrl.foot_v_des_b
             mujoco.mj_step2(m, d)
-            tau[k] = d.actuator_force[ap]
+            act[k] = act_force
             probe.measure(d, tb, k, t)
             for _ in range(self.substeps - 1):
                 mujoco.mj_step(m, d)
+        tb.base_p[:] = base[:, 0:3]
+        tb.base_q[:] = base[:, [4, 5, 6, 3]]
+        tb.base_v[:] = base[:, 7:10]
+        tb.base_w[:] = base[:, 10:13]
+        tau = act[:, ap]  # pinocchio's joint order
         self._update_status(tb)
         frames = ProprioFrames(
             mission=self.mission, agent=self.agent, robot=self.robot, n=n, joints=self.joint_names,

@@ -66,6 +66,8 @@ class WholeBodyKinematics:
             raise ValueError(f"{robot}: foot frames {[consts.foot_body(f) for f in FEET]} not all in the URDF")
         self._leg_cols = _N_BASE_DOF + self.leg_joint
         self._leg_rows = (np.arange(4)[:, None, None], np.arange(3)[None, :, None], self._leg_cols[:, None, :])
+        # the same (4, 3, 3) selection as flat indices into the (4, 3, nv) Jacobians: one take, no fancy indexing
+        self._leg_flat = np.ravel_multi_index(np.broadcast_arrays(*self._leg_rows), (4, 3, model.nv))
         self._oMi, self._oMf = self.data.oMi, self.data.oMf  # proxies fetched once: each fetch costs
         self._q = pin.neutral(model)
         self._v = np.zeros(model.nv)
@@ -110,5 +112,5 @@ class WholeBodyKinematics:
         com = pin.centerOfMass(model, data, pin.KinematicLevel.POSITION, False).copy()
         self._world_steady_base()
         bias = pin.rnea(model, data, q, v, self._a)
-        return LegKinematics(rot=rot, feet=feet, foot_v=jac @ v, jac_leg=jac[self._leg_rows], com=com,
+        return LegKinematics(rot=rot, feet=feet, foot_v=jac @ v, jac_leg=jac.take(self._leg_flat), com=com,
                              bias_leg=bias[self._leg_cols])
