@@ -12,6 +12,7 @@ $(STAMP): pyproject.toml setup.py
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	$(BIN)/python -c "from fusion_server import kernels; kernels.warm()"  # numba's compiled cache, once
 	$(BIN)/python -c "from agent.state_estimation import tick; tick.warm()"  # the estimator's, likewise
+	$(BIN)/python -c "from sim_fleet import truth_kernel; truth_kernel.warm()"  # the truth probe's, likewise
 	touch $(STAMP)
 
 demo: $(STAMP)
