@@ -243,11 +243,16 @@ class SimScout:
         controller may keep nothing that aliases ``MjData``."""
         d, sdata, suite = self.data, self.data.sensordata, self.sensors
         a0, g0, c0 = self._acc_adr, self._gyro_adr, self._touch_adr
-        acc, gyro = suite.imu.read(sdata[None, a0:a0 + 3], sdata[None, g0:g0 + 3])
-        q, qd = suite.encoders.read(d.qpos[None, self._qpos_adr], d.qvel[None, self._dof_adr])
-        contact = suite.contact.threshold(suite.contact.measure_force(sdata[None, c0:c0 + 4]))
-        return SensorReadings(t_s=float(d.time), q_rad=q[0], qd_radps=qd[0], contact=contact[0].view(bool),
-                              imu_acc_mps2=acc[0], imu_gyro_radps=gyro[0])
+        if g0 == a0 + 3:  # the per-tick path: one addition for both IMU sensors (MuJoCo lists them so)
+            imu = suite.imu.read_tick(sdata[a0:a0 + 6])
+            acc, gyro = imu[0:3], imu[3:6]
+        else:
+            acc_b, gyro_b = suite.imu.read(sdata[None, a0:a0 + 3], sdata[None, g0:g0 + 3])
+            acc, gyro = acc_b[0], gyro_b[0]
+        q, qd = suite.encoders.read_tick(d.qpos[self._qpos_adr], d.qvel[self._dof_adr])
+        contact = suite.contact.read_tick(sdata[c0:c0 + 4])
+        return SensorReadings(t_s=float(d.time), q_rad=q, qd_radps=qd, contact=contact, imu_acc_mps2=acc,
+                              imu_gyro_radps=gyro)
 
     def _estimate(self, sensors: SensorReadings) -> BaseEstimate:
         """The base state estimate of this tick: the onboard estimator's from ``sensors`` alone, or with
@@ -270,7 +275,6 @@ class SimScout:
         t_arr = tb.t
         q = np.empty((n, 12))
         qd = np.empty((n, 12))
-        tau = np.empty((n, 12))
         acc = np.empty((n, 3))
         gyro = np.empty((n, 3))
         contact = np.empty((n, 4), dtype=np.uint8)
@@ -280,8 +284,10 @@ class SimScout:
         est_q = np.empty((n, 4))
         est_v = np.empty((n, 3))
         est_w = np.empty((n, 3))
-        qpos, qvel, dctrl = d.qpos, d.qvel, d.ctrl
+        qpos, qvel, dctrl, act_force = d.qpos, d.qvel, d.ctrl, d.actuator_force
         ap = self._act_perm
+        base = np.empty((n, 13))  # the true base state of each tick, qpos[0:7] then qvel[0:6] (split below)
+        act = np.empty((n, len(act_force)))  # the applied torques, actuator order (permuted below)
         for k in range(n):
             mujoco.mj_step1(m, d)
             sensors = self._sense()
@@ -297,17 +303,21 @@ class SimScout:
             est_q[k] = est.quat_xyzw
             est_v[k] = est.vel_mps
             est_w[k] = est.w_b_radps
-            tb.base_p[k] = qpos[0:3]
-            tb.base_q[k] = qpos[[4, 5, 6, 3]]
-            tb.base_v[k] = qvel[0:3]
-            tb.base_w[k] = qvel[3:6]
+            row = base[k]
+            row[0:7] = qpos[0:7]
+            row[7:13] = qvel[0:6]
             p_des[k] = ctrl.foot_p_des_b
             v_des[k] = ctrl.foot_v_des_b
             mujoco.mj_step2(m, d)
-            tau[k] = d.actuator_force[ap]
+            act[k] = act_force
             probe.measure(d, tb, k, t)
             for _ in range(self.substeps - 1):
                 mujoco.mj_step(m, d)
+        tb.base_p[:] = base[:, 0:3]
+        tb.base_q[:] = base[:, [4, 5, 6, 3]]
+        tb.base_v[:] = base[:, 7:10]
+        tb.base_w[:] = base[:, 10:13]
+        tau = act[:, ap]  # pinocchio's joint order
         self._update_status(tb)
         frames = ProprioFrames(
             mission=self.mission, agent=self.agent, robot=self.robot, n=n, joints=self.joint_names,
