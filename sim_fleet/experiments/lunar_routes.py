@@ -62,6 +62,10 @@ class Design:
     routes: tuple[str, ...]
     duration_s: float
     policies: tuple[GiaSupport, ...] = POLICIES
+    walks_whole_routes: bool = False
+    """``duration_s`` gives every route time to be walked to its goal (the full design; the tiny and quick
+    ones cut the walks short): a scout that then ended short of its goal without falling (stuck in a
+    crater) did not walk the route either, and is not averaged."""
 
     @staticmethod
     def for_options(opts: ExperimentOptions) -> Design:
@@ -70,7 +74,12 @@ class Design:
             return Design(tuple(range(n)), ("direct", "via-a"), 6.0)
         if opts.size == "quick":
             return Design(tuple(range(n)), ROUTES, 45.0)
-        return Design(tuple(range(n)), ROUTES, 200.0)
+        return Design(tuple(range(n)), ROUTES, 200.0, walks_whole_routes=True)
+
+
+def walked_route(run: dict[str, Any], design: Design) -> bool:
+    """Whether a run counts as a walk of its route: no fall, and the goal reached where the design allows it."""
+    return not run["fell"] and (run["reached_goal"] or not design.walks_whole_routes)
 
 
 def run_id(seed: int, route: str) -> str:
@@ -137,7 +146,8 @@ def ranking(per_run: dict[str, Any], design: Design, policy: GiaSupport) -> dict
             if not all(np.isfinite(vals)) or not all(runs):
                 continue
             score = vals if lower_better else [-v for v in vals]
-            score = [math.inf if v["fell"] else x for v, x in zip(runs, score, strict=True)]  # a fall ranks last
+            score = [x if walked_route(v, design) else math.inf  # a fall (or a stuck scout) ranks last
+                     for v, x in zip(runs, score, strict=True)]
             ranks = ranks_ascending(score)
             rank_rows.append(ranks)
             orders.append(", ".join(r for _, r in sorted(zip(ranks, routes, strict=True))))
@@ -162,10 +172,12 @@ def run(opts: ExperimentOptions, design: Design | None = None) -> dict[str, Any]
         table[policy] = {}
         for route in design.routes:
             every = [v for v in per_run.values() if v["route"] == route]
-            rows = [v for v in every if not v["fell"]]  # a fallen scout did not walk the route: not averaged
+            rows = [v for v in every if walked_route(v, design)]  # the others did not walk it: not averaged
             table[policy][route] = {key: summarize([v["policies"][policy][key] for v in rows]) for key, _, _ in METRICS}
             table[policy][route]["seeds"] = [v["terrain_seed"] for v in rows]
             table[policy][route]["fell_seeds"] = [v["terrain_seed"] for v in every if v["fell"]]
+            table[policy][route]["stuck_seeds"] = [v["terrain_seed"] for v in every
+                                                   if not v["fell"] and not walked_route(v, design)]
     for policy in design.policies:
         rankings[policy] = ranking(per_run, design, policy)
     consistency = _consistency(per_run)
@@ -225,7 +237,8 @@ def _report(opts: ExperimentOptions, design: Design, records: dict[str, RunRecor
     rep = Report(f"lunar-routes (paper Table I, Fig. 5): {opts.size}, state estimate {opts.state_estimate}")
     rep.para(f"Routes {', '.join(design.routes)} on lunar seeds {', '.join(map(str, design.terrain_seeds))}, "
              f"{design.duration_s:g} s at most each; metrics from each scout's own grid, mean and 95 % CI over seeds. "
-             "A run whose scout fell is not averaged (its seed is listed) and ranks last on every metric.")
+             "A run whose scout fell, or (full design) stopped short of its goal without falling, is not "
+             "averaged (its seed is listed) and ranks last on every metric.")
     for policy in design.policies:
         rep.heading(f"Table I, GIA support `{policy}`")
         header = ["metric", *[f"{r} (ours)" for r in design.routes], *[f"paper traj. {i + 1}" for i in range(3)]]
@@ -233,6 +246,8 @@ def _report(opts: ExperimentOptions, design: Design, records: dict[str, RunRecor
                 for key, label, _ in METRICS]
         rows.append(["falls (seeds; not averaged)", *[", ".join(map(str, table[policy][r]["fell_seeds"])) or "-"
                                                       for r in design.routes], 0, 0, 0])
+        rows.append(["stuck short of the goal (seeds; not averaged)",
+                     *[", ".join(map(str, table[policy][r]["stuck_seeds"])) or "-" for r in design.routes], 0, 0, 0])
         rep.table(header, rows)
         rep.table(["metric", "modal order (best first)", "share of seeds", "Kendall's W", "seeds"],
                   [[label, rankings[policy][key]["modal_order"], fmt(rankings[policy][key]["modal_share"]),

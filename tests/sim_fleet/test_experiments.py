@@ -303,3 +303,17 @@ def test_report_table_escapes_pipes_in_cells() -> None:
     assert header == "| claim | GIAM if \\|a\\| = g |"
     assert row == "| at \\|slope\\| = 20° | 1.5 |"
     assert all(line.replace("\\|", "").count("|") == 3 for line in (header, row))
+
+
+def test_a_stuck_scout_counts_as_a_walk_only_where_the_design_cuts_walks_short() -> None:
+    full = lunar_routes.Design((0,), ("direct",), 200.0, walks_whole_routes=True)
+    cut = lunar_routes.Design((0,), ("direct",), 6.0)
+    arrived = {"fell": False, "reached_goal": True}
+    stuck = {"fell": False, "reached_goal": False}
+    fell = {"fell": True, "reached_goal": False}
+    assert lunar_routes.walked_route(arrived, full) and lunar_routes.walked_route(arrived, cut)
+    assert not lunar_routes.walked_route(stuck, full) and lunar_routes.walked_route(stuck, cut)
+    assert not lunar_routes.walked_route(fell, full) and not lunar_routes.walked_route(fell, cut)
+    full_opts = ExperimentOptions(out=Path("unused"), size="full", jobs=1, progress=False)
+    assert lunar_routes.Design.for_options(full_opts).walks_whole_routes
+    assert not lunar_routes.Design.for_options(_opts(Path("unused"))).walks_whole_routes
