@@ -184,7 +184,10 @@ def main(argv: list[str] | None = None) -> int:
     options = ClusterOptions(out=out, duration_s=args.duration_s, scouts=args.scouts,
                              sim_duration_s=args.sim_duration_s, store=args.store, zenoh_port=args.zenoh_port,
                              http_port=args.http_port, free_ports=args.free_ports, fleet=args.fleet)
-    signal.signal(signal.SIGTERM, _interrupt)
+    # Ctrl-C stops the cluster even when it was started with SIGINT ignored (``nohup ... &`` and other
+    # background runners), and the processes it starts then get SIGINT's default again (their graceful stop).
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _interrupt)
     started = time.monotonic()
     try:
         with running(options) as cluster:
