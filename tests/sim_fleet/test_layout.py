@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[2]
 PACKAGE = ROOT / "sim_fleet"
 
 RANK = {
-    "robots": 0, "terrains": 0, "report": 0, "sensors": 0,
+    "robots": 0, "terrains": 0, "report": 0, "sensors": 0, "truth_kernel": 0,
     "world": 1, "control": 1, "truth": 1, "plots": 1,
     "scout": 2, "evaluate": 2, "settings": 2,
     "fleet": 3, "tune": 3,

@@ -47,7 +47,7 @@ def test_compiled_probe_equals_the_reference_on_a_slipping_trot() -> None:
         reference.measure(data, want[-1], k, t)
 
     scout.truth_probe.measure = both  # type: ignore[method-assign]
-    for _ in range(30):  # 6 s: the stand, then the trot onto the patch
+    for _ in range(45):  # 9 s: the stand, then the trot onto the patch (a stance slides past 2 cm)
         got.append(scout.step_batch(0.2)[1])
     g, w = concat(got), concat(want)
     _assert_same(g, w)
